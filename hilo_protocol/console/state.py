@@ -80,6 +80,9 @@ class OptimiserView:
     mean: list[float]
     best: dict[str, Any] | None  # {"stiffness", "cost", "step"}
     candidates: list[CandidateRow] = field(default_factory=list)
+    name: str = "cmaes"  # optimizer.name (and preset for CMA-ES)
+    recommended: list[float] | None = None  # when it differs from the mean
+    status: dict[str, Any] = field(default_factory=dict)  # Optimizer.status() of the last tell
 
 
 @dataclass
@@ -347,6 +350,11 @@ class SessionView:
         view = OptimiserView(generation, self.generations, sigma, mean, None if best is None else {
             "stiffness": best["trained_stiffness"], "cost": best["cost"]["total"],
             "step": best["step"]})
+        view.name = opt.name if opt.name not in ("cmaes", "cmaes_noise") else \
+            f"{opt.name} ({opt.preset})"
+        if told and told[-1].get("recommended") not in (None, told[-1]["mean"]):
+            view.recommended = list(told[-1]["recommended"])
+        view.status = dict(told[-1].get("status") or {}) if told else {}
         record = progress.generations.get(generation) if generation is not None else None
         if record is not None:
             costs = progress.generation_costs(generation)

@@ -191,6 +191,11 @@ def optimiser_panel(view: SessionView) -> Panel:
         Text.assemble(("generation ", "dim"), (f"{gen} of {opt.generations}", "bold"),
                       ("   σ ", "dim"), (f"{opt.sigma:.1f}", "bold")),
         Text.assemble(("mean ", "dim"), k_text(opt.mean)),
+        *([Text.assemble(("recommended ", "dim"), (k_text(opt.recommended), "bold cyan"),
+                         *(() if "predicted_cost" not in opt.status else (
+                             ("  predicted ", "dim"),
+                             (f"{opt.status['predicted_cost']:.4f}", "cyan"))))]
+          if opt.recommended is not None else []),
         Text.assemble(("best ", "dim"), ("-" if opt.best is None else
                                          f"{k_text(opt.best['stiffness'])}  "
                                          f"cost {opt.best['cost']:.4f}"), style="green")]
@@ -208,7 +213,7 @@ def optimiser_panel(view: SessionView) -> Panel:
             table.add_row(str(c.number), f"{c.applied[0]:.0f}", f"{c.applied[1]:.0f}", cost,
                           style=style)
         lines.append(table)
-    return Panel(Group(*lines), title="optimiser", title_align="left")
+    return Panel(Group(*lines), title=f"optimiser · {opt.name}", title_align="left")
 
 
 def operator_panel(view: SessionView) -> Panel:

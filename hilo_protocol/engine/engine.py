@@ -302,7 +302,8 @@ class Engine:
         tell_optimizer(opt, step.generation, ordered)
         self.emit("generation_told", generation=step.generation, costs=ordered,
                   mean=[float(x) for x in opt.mean], sigma=float(opt.sigma),
-                  covariance=np.asarray(opt.covariance).tolist())
+                  covariance=np.asarray(opt.covariance).tolist(),
+                  recommended=[float(x) for x in opt.recommendation], status=opt.status())
         self.p.save_optimizer(opt)
 
 

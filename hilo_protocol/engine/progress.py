@@ -58,7 +58,8 @@ class Progress:
         return min(trials, key=lambda e: e["cost"]["total"]) if trials else None
 
     def last_mean(self) -> list[float] | None:
-        """The optimiser's mean after the last told generation."""
+        """The optimiser's recommendation after the last told generation (its mean for
+        CMA-ES; journals written before recommendations were journaled: the mean)."""
         told = [g for g in self.generations.values() if g.told]
         return max(told, key=lambda g: g.generation).mean if told else None
 
@@ -90,7 +91,7 @@ def _apply(p: Progress, e: Event) -> None:
         p.generations[e["generation"]] = GenerationRecord(e["generation"], e["candidates"])
     elif kind == "generation_told":
         record = p.generations[e["generation"]]
-        record.told, record.mean = True, e["mean"]
+        record.told, record.mean = True, e.get("recommended", e["mean"])
     elif kind == "day_completed":
         p.days_completed.add(e["day"])
         p.device_state = e.get("device_state", p.device_state)

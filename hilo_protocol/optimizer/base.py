@@ -46,6 +46,9 @@ _MAGIC = b"HILO-OPTIMIZER"
 #: Registry of optimisers: name → (module, class), imported on first use.
 _REGISTRY: dict[str, tuple[str, str]] = {
     "cmaes": ("hilo_protocol.optimizer.cmaes", "CMAESOptimizer"),
+    "cmaes_noise": ("hilo_protocol.optimizer.cmaes_noise", "NoiseHandlingCMAESOptimizer"),
+    "tpe": ("hilo_protocol.optimizer.tpe", "TPEOptimizer"),
+    "surrogate": ("hilo_protocol.optimizer.surrogate", "SurrogateCMAESOptimizer"),
 }
 
 
@@ -75,6 +78,9 @@ class OptimizerSettings:
     lower: tuple[float, ...] = (0.0, 0.0)  # bounds of the applied stiffness, Nm/rad
     upper: tuple[float, ...] = (400.0, 400.0)
     c_mean: float = 1.0  # c_m, learning rate of the mean
+    reevaluations: int = 1  # cmaes_noise: trials of each generation that re-evaluate
+    startup_trials: int = 7  # tpe: random trials before the model is used
+    surrogate_after: int = 3  # surrogate: generations before the model recommends
 
     def __post_init__(self) -> None:
         for name in ("mean0", "lower", "upper"):
@@ -82,6 +88,11 @@ class OptimizerSettings:
         if isinstance(self.popsize, bool) or not isinstance(self.popsize, int | np.integer):
             raise ValueError(f"optimizer.popsize must be an integer, got {self.popsize!r}")
         object.__setattr__(self, "popsize", int(self.popsize))
+        for name in ("reevaluations", "startup_trials", "surrogate_after"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
+                raise ValueError(f"optimizer.{name} must be an integer ≥ 0, got {value!r}")
+            object.__setattr__(self, name, int(value))
         for name in ("sigma0", "c_mean"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -162,6 +173,19 @@ class Optimizer(ABC):
     @abstractmethod
     def mean(self) -> np.ndarray:
         """Distribution mean, within the bounds (the "last mean" the engine applies)."""
+
+    @property
+    def recommendation(self) -> np.ndarray:
+        """The stiffness this optimiser recommends now, within the bounds.
+
+        What the validation condition ``last_mean`` applies. For CMA-ES it is the mean;
+        model-based optimisers override it.
+        """
+        return self.mean
+
+    def status(self) -> dict[str, float | str]:
+        """A few numbers worth showing the operator (journaled with each told generation)."""
+        return {}
 
     @property
     @abstractmethod
