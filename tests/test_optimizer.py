@@ -415,8 +415,8 @@ def test_mean_approaches_the_optimum_of_a_quadratic_within_ten_generations() -> 
 
 
 # -- registry and settings -------------------------------------------------------------
-def test_registry_lists_cmaes_and_rejects_unknown_names() -> None:
-    assert available_optimizers() == ["cmaes"]
+def test_registry_lists_every_optimiser_and_rejects_unknown_names() -> None:
+    assert available_optimizers() == ["cmaes", "cmaes_noise", "surrogate", "tpe"]
     with pytest.raises(ValueError, match="cmaes"):
         make_optimizer(OptimizerSettings(name="bayesopt"), 0)
 

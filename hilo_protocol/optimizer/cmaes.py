@@ -48,17 +48,14 @@ generator's state). Restoring needs the same pycma version to be bit-exact.
 from __future__ import annotations
 
 import logging
-import math
-import numbers
-import operator
 import pickle
 from collections.abc import Sequence
 from dataclasses import asdict
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
-from hilo_protocol.optimizer import _pycma
+from hilo_protocol.optimizer import _box, _pycma
 from hilo_protocol.optimizer.base import (
     Candidate,
     Optimizer,
@@ -75,31 +72,6 @@ PRESETS: tuple[str, ...] = ("paper", "pycma")
 _PICKLE_PROTOCOL = 5
 
 
-def _check_seed(seed: Any) -> int:
-    if isinstance(seed, bool):
-        raise ValueError(f"optimizer seed must be an integer ≥ 0, got {seed!r}")
-    try:
-        value = operator.index(seed)
-    except TypeError:
-        raise ValueError(f"optimizer seed must be an integer ≥ 0, got {seed!r}") from None
-    if value < 0:
-        raise ValueError(f"optimizer seed must be an integer ≥ 0, got {value}")
-    return value
-
-
-def _check_costs(costs: Sequence[float], expected: int) -> np.ndarray:
-    try:
-        values = list(costs)
-    except TypeError:
-        raise ValueError(f"costs must be a sequence of {expected} numbers") from None
-    if len(values) != expected:
-        raise ValueError(f"expected {expected} costs (one per candidate), got {len(values)}")
-    for i, c in enumerate(values):
-        if isinstance(c, bool) or not isinstance(c, numbers.Real) or not math.isfinite(c):
-            raise ValueError(f"cost of candidate {i} must be a finite number, got {c!r}")
-    return np.array(values, dtype=float)
-
-
 class CMAESOptimizer(Optimizer):
     """CMA-ES over the bounded stiffness box, pycma underneath (see the module docs)."""
 
@@ -111,7 +83,7 @@ class CMAESOptimizer(Optimizer):
             raise ValueError(f"unknown optimizer.preset {settings.preset!r} for cmaes; "
                              f"available: {', '.join(PRESETS)}")
         self._settings = settings
-        self._seed = _check_seed(seed)
+        self._seed = _box.check_seed(seed)
         self._lower = np.array(settings.lower)
         self._upper = np.array(settings.upper)
         if settings.preset == "paper":
@@ -144,7 +116,7 @@ class CMAESOptimizer(Optimizer):
         if self._pending is None or self._pending_x is None:
             raise ValueError(f"no pending generation to tell (generation {self._generation} "
                              "was the last told): call ask() first")
-        values = _check_costs(costs, len(self._pending))
+        values = _box.check_costs(costs, len(self._pending))
         ranking = self._ranking_values(values)
         self._es.tell(self._pending_x, [float(v) for v in ranking], check_points=False)
         self._generation += 1
@@ -152,22 +124,13 @@ class CMAESOptimizer(Optimizer):
         self._pending_x = None
 
     def _clip(self, x: np.ndarray) -> np.ndarray:
-        return np.minimum(np.maximum(x, self._lower), self._upper)
+        return _box.clip(x, self._lower, self._upper)
 
     def _ranking_values(self, costs: np.ndarray) -> np.ndarray:
         """Costs plus the distance-to-box penalty of infeasible samples (module docs)."""
         assert self._pending_x is not None
-        xs = np.array(self._pending_x)
-        excess = xs - self._clip(xs)
-        if not np.any(excess):
-            return costs
-        std = np.sqrt(np.diag(self.covariance))
-        violation = np.mean((excess / std) ** 2, axis=1)
-        spread = float(np.max(costs) - np.min(costs))
-        if not math.isfinite(spread):
-            spread = float(np.finfo(float).max)
-        scale = spread if spread > 0 else 1.0
-        return np.minimum(costs + scale * violation, np.finfo(float).max)
+        return _box.ranking_values(costs, np.array(self._pending_x), self._lower, self._upper,
+                                   lambda: np.sqrt(np.diag(self.covariance)))
 
     # -- state --------------------------------------------------------------------
     @property
