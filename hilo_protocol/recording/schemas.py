@@ -236,6 +236,9 @@ OPTIMIZER_SCHEMA = _obj("hilo.OptimizerState", "the optimiser after a generation
                items=_NUM),
     "sigma": _t("number", "step size σ after the update [Nm/rad]"),
     "covariance": {**_MATRIX, "description": "covariance matrix C after the update"},
+    "recommended": _t(["array", "null"], "the stiffness the optimiser recommends after the "
+                      "update (hip, knee) [Nm/rad]; the mean for CMA-ES", items=_NUM),
+    "status": _t(["object", "null"], "optimiser-specific figures (docs/optimizers.md)"),
 })
 
 

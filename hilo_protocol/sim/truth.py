@@ -4,7 +4,7 @@
 random numbers (trial seeds ``seed, seed + 1, ...`` for every stiffness), for a rested
 participant in a fixed learned state, already used to the stiffness (its guidance and
 felt stiffness at their steady state for it) — the noise-free landscape an optimiser is
-scored on. :func:`true_optimum` finds its minimum on a grid.
+scored on. :func:`true_optimum` finds its minimum (grid, then pattern search).
 """
 
 from __future__ import annotations
@@ -89,28 +89,35 @@ def expected_cost(participant_seed: int, stiffness: Sequence[float], context: De
 
 def true_optimum(participant_seed: int, context: DeviceContext,
                  grid: Sequence[float] = DEFAULT_GRID, *, n_trials: int = 2,
-                 **kwargs: object) -> tuple[tuple[float, float], float]:
-    """The grid point of least :func:`expected_cost` and its cost: ``((hip, knee), cost)``.
+                 refine_to: float = 6.25, **kwargs: object
+                 ) -> tuple[tuple[float, float], float]:
+    """The least :func:`expected_cost` found and where: ``((hip, knee), cost)``.
 
-    Coordinate descent over the grid from the point nearest (200, 200), alternating the
-    hip and knee axes until neither moves (the landscape is smooth and unimodal in the
-    interior; exhaustive search is ``len(grid)²`` times slower).
+    Every point of ``grid × grid`` is evaluated (the landscape has cliffs where one
+    joint has no stiffness and, for some participants, more than one basin), then a
+    pattern search refines the best point: its 8 neighbours at half the grid spacing,
+    moving while one is better, halving the step down to ``refine_to`` Nm/rad, never
+    leaving the grid's box.
     """
     values = sorted(float(v) for v in grid)
-    cache: dict[tuple[int, int], float] = {}
+    lo, hi = values[0], values[-1]
+    cache: dict[tuple[float, float], float] = {}
 
-    def f(i: int, j: int) -> float:
-        if (i, j) not in cache:
-            cache[i, j] = expected_cost(participant_seed, (values[i], values[j]), context,
-                                        n_trials=n_trials, **kwargs)  # type: ignore[arg-type]
-        return cache[i, j]
+    def f(h: float, k: float) -> float:
+        key = (round(h, 6), round(k, 6))
+        if key not in cache:
+            cache[key] = expected_cost(participant_seed, key, context,
+                                       n_trials=n_trials, **kwargs)  # type: ignore[arg-type]
+        return cache[key]
 
-    centre = int(np.argmin([abs(v - 200.0) for v in values]))
-    i = j = centre
-    for _ in range(4 * len(values)):
-        i_new = min(range(len(values)), key=lambda a: f(a, j))
-        j_new = min(range(len(values)), key=lambda b: f(i_new, b))
-        if (i_new, j_new) == (i, j):
-            break
-        i, j = i_new, j_new
-    return (values[i], values[j]), f(i, j)
+    best = min(((h, k) for h in values for k in values), key=lambda p: f(*p))
+    step = (values[1] - values[0]) / 2 if len(values) > 1 else refine_to
+    while step >= refine_to:
+        around = [(min(max(best[0] + dh * step, lo), hi), min(max(best[1] + dk * step, lo), hi))
+                  for dh in (-1, 0, 1) for dk in (-1, 0, 1) if dh or dk]
+        better = min(around, key=lambda p: f(*p))
+        if f(*better) < f(*best):
+            best = better
+        else:
+            step /= 2
+    return (best[0], best[1]), f(*best)

@@ -1,0 +1,93 @@
+"""Optimiser benchmark: every optimiser on the same virtual population, scored on truth.
+
+Runs the paper's two-day protocol (70 evaluations) for ``--participants`` virtual
+participants under each optimiser — one Hydra multirun with the joblib launcher over all
+cores, participants × optimisers, ``day=all`` — then ``hilo-rehearse`` on the result
+(docs/rehearse.md): relative regret of each recommendation after 35 and 70 evaluations
+(median, IQR), paired Wilcoxon tests against the recommended optimiser, and the
+validation power. Timing figures are ratios against the protocol's real duration,
+measured in the same run.
+
+    python bench/bench_optimizers.py                      # 50 participants, all optimisers
+    python bench/bench_optimizers.py --participants 10    # a quicker look
+    python bench/bench_optimizers.py --keep out/          # keep the data (default: temp)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from hilo_protocol.config.load import load_yaml
+from hilo_protocol.config.schema import ProtocolConfig
+from hilo_protocol.engine.plan import compile_day
+from hilo_protocol.resources import protocols_dir
+
+OPTIMIZERS = ("paper", "pycma", "pycma_noise", "tpe", "surrogate")
+
+
+def script(name: str) -> list[str]:
+    """A console script of this environment (beside the running Python)."""
+    path = Path(sys.executable).with_name(name)
+    return [str(path)] if path.exists() else [name]
+
+
+def protocol_seconds(name: str = "paper", popsize: int = 7) -> float:
+    """Real duration of every day of the protocol: trials and breaks, seconds."""
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.merge(OmegaConf.structured(ProtocolConfig),
+                          load_yaml(protocols_dir() / f"{name}.yaml"))
+    protocol = OmegaConf.to_object(cfg)
+    assert isinstance(protocol, ProtocolConfig)
+    return sum(step.duration_s for day in range(1, protocol.days + 1)
+               for step in compile_day(protocol, "V1", day, popsize).steps)
+
+
+def main() -> None:
+    """Run the population, score it, print the table and the timings."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--participants", type=int, default=50)
+    ap.add_argument("--optimizers", nargs="+", default=list(OPTIMIZERS))
+    ap.add_argument("--keep", type=Path, default=None, help="data folder to keep")
+    args = ap.parse_args()
+    work = args.keep or Path(tempfile.mkdtemp(prefix="hilo-bench-optimizers-"))
+    work.mkdir(parents=True, exist_ok=True)
+    n = args.participants
+    command = [*script("hilo-protocol"), "--multirun", "hydra/launcher=joblib",
+               "+participant=virtual", f"participant.seed=range(1,{n + 1})",
+               f"optimizer={','.join(args.optimizers)}", "day=all", "console=plain",
+               "data_dir=rehearsal/${hydra:runtime.choices.optimizer}"]
+    print(f"{n} participants × {len(args.optimizers)} optimisers in {work}", flush=True)
+    t0 = time.monotonic()
+    done = subprocess.run(command, cwd=work, capture_output=True, text=True, check=False)
+    wall = time.monotonic() - t0
+    if done.returncode != 0:
+        sys.exit(f"multirun failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    real = protocol_seconds() * n * len(args.optimizers)
+    t1 = time.monotonic()
+    scored = subprocess.run([*script("hilo-rehearse"), "rehearsal"], cwd=work,
+                            capture_output=True, text=True, check=False)
+    score_wall = time.monotonic() - t1
+    if scored.returncode != 0:
+        sys.exit(f"hilo-rehearse failed ({scored.returncode}):\n{scored.stderr[-3000:]}")
+    print(scored.stdout, end="")
+    report = json.loads((work / "rehearsal" / "rehearsal.json").read_text())
+    studies = n * len(args.optimizers)
+    print(f"\nmultirun: {studies} two-day studies in {wall:.0f} s wall "
+          f"({wall / studies:.2f} s per study on all cores); real protocol time "
+          f"{real / 3600:.0f} h → speed-up {real / wall:,.0f}× real time (baseline = the "
+          f"protocol's own duration)")
+    print(f"hilo-rehearse: {score_wall:.0f} s ({report['seconds']:.0f} s of true costs)")
+    if args.keep is None:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
