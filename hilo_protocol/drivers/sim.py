@@ -14,6 +14,11 @@ committed only when a trial completes: a trial aborted part-way (an exception fr
 Options (``context.options``, from the device profile):
 
 * ``block_s`` (default 1.0): samples are delivered to ``on_block`` in blocks this long.
+
+A trial's samples are simulated at once (one call of the compiled loop,
+:mod:`hilo_protocol.sim.loop`) and handed out block by block, paced at wall-clock speed
+with ``realtime``; :attr:`TrialResult.samples` is the whole trial and each block a view
+of it.
 """
 
 from __future__ import annotations
@@ -89,24 +94,26 @@ class SimulatedExoskeleton(DeviceDriver):
         )
         block_n = max(round(float(ctx.options.get("block_s", 1.0)) * ctx.rate_hz), 1)
         start = ctx.clock.now()
-        blocks: list[SampleBlock] = []
         self.torque_enabled = command.assisted
         try:
-            while sim.done < sim.n:
-                block = sim.advance(block_n)
-                blocks.append(block)
+            # every sample in one call of the compiled loop (the samples do not depend on
+            # the blocking), then handed out block by block as views of the whole
+            samples = sim.run()
+            n = len(samples)
+            for i in range(0, n, block_n):
+                j = min(i + block_n, n)
+                block = _view(samples, i, j)
                 if ctx.realtime:  # the block is complete when its last sample's time is
-                    ctx.clock.sleep(start + sim.done / ctx.rate_hz - ctx.clock.now())
+                    ctx.clock.sleep(start + j / ctx.rate_hz - ctx.clock.now())
                 if on_block is not None:
                     on_block(block)
         finally:
             self.torque_enabled = False
-        if sim.final_state is None:  # a zero-length trial
-            sim.advance(0)
+        # the state is committed only now: a trial cut short by on_block leaves it as it was
         assert sim.final_state is not None
         self.model_state = sim.final_state
         return TrialResult(
-            samples=SampleBlock.concatenate(blocks),
+            samples=samples,
             stiffness=sim.stiffness.copy(),
             damping=sim.damping.copy(),
         )
@@ -118,3 +125,11 @@ class SimulatedExoskeleton(DeviceDriver):
     def _safe_state(self) -> None:
         """Nothing to command: the simulated device applies torque only inside a trial."""
         self.torque_enabled = False
+
+
+def _view(block: SampleBlock, start: int, stop: int) -> SampleBlock:
+    """Samples ``start .. stop-1`` of ``block``, as views (no copies)."""
+    return SampleBlock(time_s=block.time_s[start:stop], angle=block.angle[start:stop],
+                       reference=block.reference[start:stop],
+                       tracking_error=block.tracking_error[start:stop],
+                       torque=block.torque[start:stop], phase=block.phase[start:stop])

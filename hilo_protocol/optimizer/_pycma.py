@@ -8,20 +8,33 @@ lives in one place.
 from __future__ import annotations
 
 import math
+import sys
 import warnings
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+# pycma imports matplotlib.pyplot (plotting) and scipy.stats (an optional Kendall tau)
+# at import time: ~0.7 s of every CLI start, for nothing the optimiser uses. Both are
+# hidden while cma is imported (pycma has its own fallbacks) and visible again after,
+# for modules not yet imported; if the process already has them, nothing changes.
+_HIDDEN = [name for name in ("matplotlib.pyplot", "scipy.stats") if name not in sys.modules]
 with warnings.catch_warnings():
     # pycma warns at import time when matplotlib is missing (plotting only); under
     # "warnings as errors" that would make the import itself fail.
     warnings.simplefilter("ignore")
-    import cma
-    from cma.sigma_adaptation import CMAAdaptSigmaCSA
-    from cma.utilities.math import Mh
-    from cma.utilities.utils import SolutionDict
+    for _name in _HIDDEN:
+        sys.modules[_name] = None  # type: ignore[assignment]
+    try:
+        import cma
+        from cma.sigma_adaptation import CMAAdaptSigmaCSA
+        from cma.utilities.math import Mh
+        from cma.utilities.utils import SolutionDict
+    finally:
+        for _name in _HIDDEN:
+            if sys.modules.get(_name, 0) is None:
+                del sys.modules[_name]
 
 CMA_VERSION: str = cma.__version__
 CMAEvolutionStrategy = cma.CMAEvolutionStrategy

@@ -49,6 +49,10 @@ from hilo_protocol.storage.crash import crashpoint
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
 _KEYS = [f',"{c}":"'.encode() for c in SAMPLE_COLUMNS]
+#: One encoder for every message (``json.dumps`` with options builds one per call).
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+#: Write buffer of the file: a whole message's chunk fits, so each flush is one write.
+_BUFFER_BYTES = 256 * 1024
 _IDENTITY = ("generation", "bout", "candidate", "sampled", "condition", "round")
 
 
@@ -67,7 +71,7 @@ def _free_path(path: Path) -> Path:
 
 
 def _dumps(obj: Any) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    return _ENCODER.encode(obj).encode()
 
 
 def _column_numbers(values: np.ndarray) -> list[float | None]:
@@ -152,7 +156,8 @@ class Recorder:
         self.started_ns = self._cursor = int(wall_ns())
         self.path = _free_path(Path(path))
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.path, "xb")  # noqa: SIM115 - lives as long as the recorder
+        # lives as long as the recorder; every message is flushed to the OS (Writer.flush)
+        self._fh = open(self.path, "xb", buffering=_BUFFER_BYTES)  # noqa: SIM115
         if fsync:
             fsync_dir(self.path.parent)  # the new file survives a power cut
         self._writer = Writer(self._fh, chunk_size=64 * 1024 * 1024,
@@ -313,7 +318,8 @@ class Recorder:
                 "seq": event.get("seq"), "generation": generation,
                 "population": self._population.get(generation),
                 "costs": event.get("costs"), "mean": event.get("mean"),
-                "sigma": event.get("sigma"), "covariance": event.get("covariance")})
+                "sigma": event.get("sigma"), "covariance": event.get("covariance"),
+                "recommended": event.get("recommended"), "status": event.get("status")})
 
     def _step_message(self, event: dict[str, Any], status: str) -> dict[str, Any]:
         step_id = str(event.get("step"))

@@ -27,11 +27,14 @@ GRID_MARGIN_RAD = math.radians(30.0)
 
 
 class PathTables:
-    """The path as plain float lists (fast scalar access) plus a nearest-vertex grid.
+    """The path as float64 arrays for the compiled loop, plus a nearest-vertex grid.
 
-    ``grid[ix·ny + iy]`` is the vertex nearest to the centre of cell ``(ix, iy)`` of a
-    :data:`GRID_CELL_RAD` grid over the path's bounding box widened by
-    :data:`GRID_MARGIN_RAD` (poses outside are clamped to the border cells).
+    :attr:`arrays` (7, M) holds, row by row, the vertices ``px, py``, the segments to the
+    next vertex ``sx, sy``, ``inv`` = 1/|segment|² and the unit tangents ``tx, ty`` (each
+    row is also an attribute of that name). ``grid[ix·ny + iy]`` (int64) is the vertex
+    nearest to the centre of cell ``(ix, iy)`` of a :data:`GRID_CELL_RAD` grid over the
+    path's bounding box widened by :data:`GRID_MARGIN_RAD` (poses outside are clamped to
+    the border cells).
     """
 
     def __init__(self, path: ReferencePath) -> None:
@@ -41,20 +44,29 @@ class PathTables:
         safe = np.where(length2 > 0, length2, 1.0)
         self.path = path
         self.size = int(pts.shape[0])
-        self.px = pts[:, 0].tolist()
-        self.py = pts[:, 1].tolist()
-        self.sx = seg[:, 0].tolist()
-        self.sy = seg[:, 1].tolist()
-        self.inv = np.where(length2 > 0, 1.0 / safe, 0.0).tolist()  # 1/|segment|²
-        self.tx = np.where(length2 > 0, seg[:, 0] / np.sqrt(safe), 0.0).tolist()  # unit tangent
-        self.ty = np.where(length2 > 0, seg[:, 1] / np.sqrt(safe), 0.0).tolist()
+        self.arrays = np.ascontiguousarray(np.stack([
+            pts[:, 0], pts[:, 1], seg[:, 0], seg[:, 1],
+            np.where(length2 > 0, 1.0 / safe, 0.0),  # 1/|segment|²
+            np.where(length2 > 0, seg[:, 0] / np.sqrt(safe), 0.0),  # unit tangent
+            np.where(length2 > 0, seg[:, 1] / np.sqrt(safe), 0.0),
+        ]), dtype=np.float64)
+        self.arrays.flags.writeable = False  # shared by every trial of the process
+        self.px, self.py, self.sx, self.sy, self.inv, self.tx, self.ty = self.arrays
         lo = pts.min(axis=0) - GRID_MARGIN_RAD
         hi = pts.max(axis=0) + GRID_MARGIN_RAD
         cells = np.ceil((hi - lo) / GRID_CELL_RAD).astype(int) + 1
         self.x0, self.y0 = float(lo[0]), float(lo[1])
         self.nx, self.ny = int(cells[0]), int(cells[1])
         self.inv_cell = 1.0 / GRID_CELL_RAD
-        self.grid = _nearest_vertex_grid(pts, lo, cells).tolist()
+        self.grid = np.ascontiguousarray(_nearest_vertex_grid(pts, lo, cells), dtype=np.int64)
+        self.grid.flags.writeable = False
+        self._lists: tuple[list[list[float]], list[int]] | None = None
+
+    def as_lists(self) -> tuple[list[list[float]], list[int]]:
+        """:attr:`arrays` and :attr:`grid` as Python lists (the pure-Python loop's input)."""
+        if self._lists is None:
+            self._lists = (self.arrays.tolist(), self.grid.tolist())
+        return self._lists
 
     @classmethod
     def cached(cls, path: ReferencePath) -> PathTables:
@@ -71,7 +83,7 @@ class PathTables:
 
     def project(self, q0: float, q1: float, i: int) -> tuple[float, float]:
         """Closest point to ``(q0, q1)`` on the two segments adjacent to vertex ``i``."""
-        px, py, sx, sy, inv = self.px, self.py, self.sx, self.sy, self.inv
+        px, py, sx, sy, inv = self.as_lists()[0][:5]  # Python floats: fast scalar access
         h = i if (q0 - px[i]) * sx[i] + (q1 - py[i]) * sy[i] > 0.0 else (i - 1) % self.size
         t = min(max(((q0 - px[h]) * sx[h] + (q1 - py[h]) * sy[h]) * inv[h], 0.0), 1.0)
         return px[h] + t * sx[h], py[h] + t * sy[h]
@@ -81,15 +93,22 @@ _CACHE: dict[str, PathTables] = {}
 
 
 def _nearest_vertex_grid(pts: np.ndarray, lo: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    """Index of the vertex nearest to each cell centre, flattened as ``ix·ny + iy``."""
+    """Index of the vertex nearest to each cell centre, flattened as ``ix·ny + iy``.
+
+    The squared distance of centre ``(x_i, y_j)`` to vertex ``v`` is ``dx²[i, v] +
+    dy²[j, v]``: the same operations as :func:`_distance2` on the centre, computed once
+    per row and column of the grid, and the same first-of-equals ``argmin``.
+    """
     xs = lo[0] + (np.arange(cells[0]) + 0.5) * GRID_CELL_RAD
     ys = lo[1] + (np.arange(cells[1]) + 0.5) * GRID_CELL_RAD
-    centres = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
-    out = np.empty(centres.shape[0], dtype=np.int64)
-    for start in range(0, centres.shape[0], 1024):
-        c = centres[start : start + 1024]
-        out[start : start + 1024] = np.argmin(_distance2(c[:, None, :], pts), axis=1)
-    return out
+    dx = xs[:, None] - pts[:, 0]
+    dy = ys[:, None] - pts[:, 1]
+    dx2 = dx * dx
+    dy2 = dy * dy
+    out = np.empty((xs.size, ys.size), dtype=np.int64)
+    for ix in range(xs.size):
+        out[ix] = np.argmin(dx2[ix] + dy2, axis=1)
+    return out.reshape(-1)
 
 
 def _distance2(a: np.ndarray, b: np.ndarray) -> np.ndarray:

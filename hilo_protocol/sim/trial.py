@@ -2,21 +2,23 @@
 
 Everything that does not depend on the closed loop — the gait phase, the intended
 trajectory, the phase-dependent human stiffness, the per-stride variation — is computed
-up front with vectorised numpy; :func:`hilo_protocol.sim.loop.advance_leg` then runs the
-loop. All randomness of a trial is drawn here, in a fixed order and in sizes that depend
-only on the participant and the duration, from ``np.random.default_rng(seed)``: the same
-command on the same state gives bit-identical samples, however the samples are blocked.
+up front with vectorised numpy into float64 arrays; the compiled kernel
+:func:`hilo_protocol.sim.loop.advance_legs` then runs the loop on them. All randomness of
+a trial is drawn here, in a fixed order and in sizes that depend only on the participant
+and the duration, from ``np.random.default_rng(seed)``: the same command on the same
+state gives bit-identical samples, however the samples are blocked.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
 from hilo_protocol.controller import ControllerSettings
 from hilo_protocol.drivers.base import SampleBlock
-from hilo_protocol.sim.loop import advance_leg
+from hilo_protocol.sim import loop
 from hilo_protocol.sim.model import SimState, stance_weight, walk_update
 from hilo_protocol.sim.participant import STRIDE_HARMONICS, Participant, fourier_basis
 from hilo_protocol.sim.path_search import PathTables
@@ -47,8 +49,12 @@ class TrialSimulation:
     def __init__(self, participant: Participant, tables: PathTables,
                  controller: ControllerSettings, torque_limit: float, rate_hz: float,
                  trained_index: int, stiffness: np.ndarray, assisted: bool,
-                 duration_s: float, seed: int, state: SimState) -> None:
+                 duration_s: float, seed: int, state: SimState, *,
+                 jit: bool | None = None) -> None:
+        """Prepare the trial; ``jit=False`` runs the pure-Python kernel (None: the
+        default, compiled unless ``HILO_NO_JIT`` is set)."""
         p = participant
+        self.jit = loop.jit_enabled() if jit is None else bool(jit)
         self.p = p
         self.tables = tables
         self.state = state.copy()
@@ -72,6 +78,7 @@ class TrialSimulation:
         n_strides = math.ceil(self.duration_s / (0.8 * p.stride_time_s)) + 4
         xi = rng.standard_normal(n_strides)
         eps = rng.standard_normal((2, n_strides + 2, 2, _NB)) * _EPS_SCALE
+        eps_t = np.ascontiguousarray(eps.reshape(2, n_strides + 2, 2 * _NB).transpose(0, 2, 1))
 
         rho, sd = p.behaviour_rho, p.behaviour_sd
         self.behaviour = rho * state.behaviour + math.sqrt(1.0 - rho * rho) * sd * z_behaviour
@@ -92,8 +99,10 @@ class TrialSimulation:
         sigma = math.radians(p.stride_sd_deg) * growth
 
         path = tables.path
-        self.legs: list[dict[str, list[float]]] = []
-        self.leg_state: list[list[float]] = []
+        n = self.n
+        self.drive = np.empty((2, 6, n))
+        bounds: list[np.ndarray] = []
+        self.leg_state = np.empty((2, loop.STATE_SIZE))
         for leg in (0, 1):
             c_leg = cont + (0.0 if leg == self.trained else 0.5)
             stride = np.floor(c_leg).astype(int)
@@ -101,8 +110,16 @@ class TrialSimulation:
             if leg == self.trained:
                 self.phase = phase[1:]
             w = phase * phase * (3.0 - 2.0 * phase)  # smoothstep blend between strides
-            coef = (eps[leg, stride] * (1.0 - w)[:, None, None]
-                    + eps[leg, stride + 1] * w[:, None, None])
+            # coef[n] = eps[stride]·(1 − w) + eps[stride + 1]·w, computed coefficient-major
+            # (long rows for numpy) and laid out (N, 2, B) C-contiguous for the einsum,
+            # whose summation order depends on the layout
+            e = eps_t[leg]
+            coef = e[:, stride]
+            coef *= 1.0 - w
+            later = e[:, stride + 1]
+            later *= w
+            coef += later
+            coef = np.ascontiguousarray(coef.T).reshape(-1, 2, _NB)
             noise = np.einsum("nb,njb->nj", fourier_basis(phase, STRIDE_HARMONICS), coef)
             # the intention is base + g·deviation: guidance removes part of the mismatch,
             # not the per-stride variation
@@ -110,40 +127,66 @@ class TrialSimulation:
             deviation = amp[:, None] * p.mismatch(leg, phase)
             sf = np.asarray(p.swing_factor)
             kh = np.asarray(p.stiffness) * (sf + (1.0 - sf) * stance_weight(phase)[:, None])
-            new_stride = np.nonzero(np.diff(stride[1:]) > 0)[0] + 1  # first sample of each
-            self.legs.append({
-                "qe0": base[1:, 0].tolist(), "qe1": base[1:, 1].tolist(),
-                "mm0": deviation[1:, 0].tolist(), "mm1": deviation[1:, 1].tolist(),
-                "kh0": kh[1:, 0].tolist(), "kh1": kh[1:, 1].tolist(),
-                "bounds": [*new_stride.tolist(), self.n + 1],
-            })
+            d = self.drive[leg]
+            d[0:2] = base[1:].T  # intention (hip, knee)
+            d[2:4] = deviation[1:].T  # mismatch
+            d[4:6] = kh[1:].T  # human stiffness
+            bounds.append(np.nonzero(np.diff(stride[1:]) > 0)[0] + 1)  # first of each stride
             g = np.asarray(state.guidance[leg], dtype=float)
             q = base[0] + g * deviation[0]  # sample -1: on the intention, at its velocity
             idx = tables.closest_vertex(q)
             ref = np.asarray(tables.project(float(q[0]), float(q[1]), idx))
-            d = np.sign(ref - q) * np.maximum(np.abs(ref - q) - self.dead_band, 0.0)
+            dz = np.sign(ref - q) * np.maximum(np.abs(ref - q) - self.dead_band, 0.0)
             # [q0, q1, w0, w1 (velocity − intended), vertex, Δq0, Δq1 (previous sample),
             #  m_hip, m_knee, g_hip, g_knee, K_felt hip, knee, Σu² hip, knee, samples in
             #  the stride, stride-boundary index, intention at the previous sample (2)]
-            self.leg_state.append([
-                float(q[0]), float(q[1]), 0.0, 0.0, float(idx), float(d[0]), float(d[1]),
-                *map(float, state.cocontraction[leg]), *map(float, state.guidance[leg]),
-                *map(float, state.felt_stiffness[leg]), 0.0, 0.0, 0.0, 0.0,
-                float(q[0]), float(q[1]),
-            ])
-        self.out = [[[0.0] * self.n for _ in range(8)] for _ in (0, 1)]
+            self.leg_state[leg] = [
+                q[0], q[1], 0.0, 0.0, float(idx), dz[0], dz[1],
+                *state.cocontraction[leg], *state.guidance[leg], *state.felt_stiffness[leg],
+                0.0, 0.0, 0.0, 0.0, q[0], q[1],
+            ]
+        # stride boundaries of both legs, padded with a sample that never comes
+        width = max(len(b) for b in bounds) + 1
+        self.bounds = np.full((2, width), n + 1, dtype=np.int64)
+        for leg, b in enumerate(bounds):
+            self.bounds[leg, :len(b)] = b
+        self.consts = np.stack([
+            loop.leg_constants(p, tables, (float(self.stiffness[leg, 0]),
+                                           float(self.stiffness[leg, 1])),
+                               (float(self.damping[leg, 0]), float(self.damping[leg, 1])),
+                               self.limit, self.dead_band, self.rate)
+            for leg in (0, 1)])
+        self.ints = loop.path_ints(p, tables, self.rate)
+        self.out = np.empty((2, 8, n))  # every sample is written before it is read
+        self._lists: tuple[Any, ...] | None = None
 
     def advance(self, count: int) -> SampleBlock:
         """Simulate the next ``count`` samples (fewer at the end of the trial)."""
         n0 = self.done
         n1 = min(self.n, n0 + max(int(count), 0))
-        for leg in (0, 1):
-            advance_leg(self, leg, n0, n1)
+        if n1 > n0:
+            if self.jit:
+                loop.advance_legs(self.tables.arrays, self.tables.grid, self.ints, self.consts,
+                                  self.drive, self.bounds, self.leg_state, self.out, n0, n1)
+            else:
+                self._advance_python(n0, n1)
         self.done = n1
         if n1 >= self.n and self.final_state is None:
             self.final_state = walk_update(self.state, self.p, self.duration_s,
-                                           self.behaviour, [s[7:13] for s in self.leg_state])
+                                           self.behaviour, self.leg_state[:, 7:13].tolist())
         return self._block(n0, n1)
+
+    def _advance_python(self, n0: int, n1: int) -> None:
+        """The pure-Python kernel, on lists (CPython indexes them fastest)."""
+        if self._lists is None:
+            path, grid = self.tables.as_lists()
+            self._lists = (path, grid, self.ints.tolist(), self.consts.tolist(),
+                           self.drive.tolist(), self.bounds.tolist())
+        path, grid, ints, consts, drive, bounds = self._lists
+        state = self.leg_state.tolist()
+        loop.advance_legs_python(path, grid, ints, consts, drive, bounds, state, self.out,
+                                 n0, n1)
+        self.leg_state[:] = state
 
     def run(self) -> SampleBlock:
         """Every remaining sample at once."""
@@ -152,8 +195,7 @@ class TrialSimulation:
     def _block(self, n0: int, n1: int) -> SampleBlock:
         n = n1 - n0
         # (leg, quantity, joint, sample) → (quantity, sample, leg, joint)
-        data = np.array([[out[n0:n1] for out in self.out[leg]] for leg in (0, 1)])
-        data = data.reshape(2, 4, 2, n).transpose(1, 3, 0, 2)
+        data = self.out[:, :, n0:n1].reshape(2, 4, 2, n).transpose(1, 3, 0, 2)
         return SampleBlock(
             time_s=np.arange(n0, n1) / self.rate,
             angle=np.ascontiguousarray(data[0]),
