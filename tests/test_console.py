@@ -118,6 +118,21 @@ def test_screen_shows_where_the_session_is_and_how_it_goes(tmp_path: Path) -> No
     assert "day complete" in end
 
 
+def test_optimiser_panel_names_the_optimiser_and_its_recommendation(tmp_path: Path) -> None:
+    app = app_for(tmp_path, "day=1", "optimizer=surrogate", "optimizer.surrogate_after=1")
+    console = live_console(app)
+    shots = Snapshots(console, {("trial_started", "d1/bout2/trial1"): "bout2"})
+    assert run_session(app, observers=[console, shots], operator=console.operator) == 0
+    screen = shots.screens["bout2"]
+    assert "optimiser · surrogate" in screen
+    told = next(e for e in read_journal(tmp_path / "quick" / "S1" / "journal.jsonl").events
+                if e["event"] == "generation_told")
+    hip, knee = told["recommended"]
+    line = next(line for line in screen.splitlines() if "recommended hip" in line)
+    assert f"recommended hip {hip:.0f} · knee {knee:.0f}" in line
+    assert f"predicted {told['status']['predicted_cost']:.4f}" in line
+
+
 def test_live_figures_are_rms_over_the_last_stride(tmp_path: Path) -> None:
     app = app_for(tmp_path, "day=1")
     plan = compile_day(app.protocol, "S1", 1, app.optimizer.popsize)
