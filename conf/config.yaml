@@ -37,9 +37,15 @@ feedback:
 hydra:
   run:
     dir: .
+  # --multirun: one folder per sweep, one subfolder per job (its log and result.json); the
+  # data go to data_dir as for single runs (docs/scale-out.md).
   sweep:
-    dir: ${oc.env:HILO_SWEEP_DIR,multirun}
+    dir: ${oc.env:HILO_SWEEP_DIR,multirun}/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}
   output_subdir: null
   job:
     chdir: false
+  # Lists the failed jobs of a multirun and sets its exit code.
+  callbacks:
+    hilo_protocol:
+      _target_: hilo_protocol.cli.MultirunReport

@@ -3,25 +3,40 @@
     hilo-protocol +participant=S1 day=1            # run or resume day 1 on the simulator
     hilo-protocol +participant=S3 day=2 mode=plan  # print the day's plan, touch nothing
     hilo-protocol +participant=S1 protocol=quick device=sim data_dir=/data/lab
+    hilo-protocol +participant=S1 day=all          # every day in order, resuming what is done
+    hilo-protocol --multirun hydra/launcher=joblib +participant=virtual \
+        'participant.seed=range(1,51)' day=all     # 50 virtual people on every local core
 
 A user's mistake prints one line and exits with code 2, before any data is touched.
 ``console=auto`` (the default) shows the live console (``hilo_protocol.console``) when
 stdin and stdout are terminals and plain log lines otherwise; ``console=rich`` and
 ``console=plain`` force one (see docs/console.md). ``feedback.enabled=true`` serves the
 participant's live feedback page for the session (see docs/feedback.md).
+
+In a multirun (``--multirun``, docs/scale-out.md) every job is one participant: it logs
+plain lines naming the participant, keeps its log in its sweep folder, and a failed job
+does not stop the others; at the end :class:`MultirunReport` lists the failed jobs and
+the process exits with the largest exit code of any job.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
 import os
+import signal
 import sys
+import threading
+import time
 from pathlib import Path
-from typing import IO, TYPE_CHECKING
+from typing import IO, TYPE_CHECKING, Any
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+from hydra.experimental.callback import Callback
+from hydra.types import RunMode
+from omegaconf import DictConfig, OmegaConf
 
 from hilo_protocol.console_plain import (
     PlainConsole,
@@ -29,14 +44,32 @@ from hilo_protocol.console_plain import (
     print_summary_lines,
     setup_logging,
 )
-from hilo_protocol.errors import EXIT_USER_ERROR, UserError
+from hilo_protocol.errors import (
+    EXIT_DEVICE_FAULT,
+    EXIT_INTERRUPTED,
+    EXIT_USER_ERROR,
+    UserError,
+)
 from hilo_protocol.resources import conf_dir, devices_dir, protocols_dir
+from hilo_protocol.storage.lock import ParticipantLocked
 
 if TYPE_CHECKING:
     from hilo_protocol.config.schema import AppConfig
     from hilo_protocol.engine.engine import Observer
 
 log = logging.getLogger("hilo_protocol")
+
+#: Pid of the process that ran :func:`main`: a multirun job elsewhere is a launcher's worker.
+_MAIN_PID: int | None = None
+#: The multirun's exit code, set by :class:`MultirunReport` when the sweep ends.
+_MULTIRUN_EXIT = 0
+#: What each multirun job leaves in its sweep folder (``<sweep dir>/<job number>/``).
+JOB_LOG = "hilo-protocol.log"
+JOB_RESULT = "result.json"
+#: Left in the sweep folder by Ctrl-C (SIGINT/SIGTERM) of a multirun: no job starts after it.
+STOP_FILE = "stopped"
+#: A stop signal this process received outside a session (a worker between two days).
+_STOP_SIGNALLED = threading.Event()
 
 
 def available_participants() -> list[str]:
@@ -72,6 +105,23 @@ def choose_console(setting: str, stdin: IO[str] | None = None,
     return "rich" if tty(stdin) and tty(stdout) else "plain"
 
 
+def in_multirun() -> bool:
+    """Whether this is a job of a Hydra multirun (``--multirun``)."""
+    try:
+        return HydraConfig.get().mode == RunMode.MULTIRUN
+    except ValueError:  # no Hydra config: called outside a Hydra app
+        return False
+
+
+def in_worker() -> bool:
+    """Whether this is a multirun job run by a launcher's worker (joblib, submitit, ...).
+
+    Only the basic launcher runs jobs in the process that started the sweep; a worker has
+    no terminal of its own and shares its output with the other jobs.
+    """
+    return in_multirun() and os.getpid() != _MAIN_PID
+
+
 def _run_plain(app: AppConfig, observers: list[Observer] | None = None) -> int:
     from hilo_protocol.console.summary import day_summary
     from hilo_protocol.engine.session import run_session
@@ -88,17 +138,22 @@ def _run_plain(app: AppConfig, observers: list[Observer] | None = None) -> int:
     return code
 
 
-def _task(cfg: DictConfig) -> int:
-    from hilo_protocol.config.load import validate
-    from hilo_protocol.planview import print_plan
+def _console_for(app: AppConfig) -> str:
+    if not in_worker():
+        return choose_console(app.console)
+    if app.console == "rich":
+        log.warning("console=rich is not possible in a launcher's worker (no terminal of "
+                    "its own); logging plain lines")
+    return "plain"
 
-    app = validate(cfg, available_participants())
-    console = choose_console(app.console)
+
+def _run_day(app: AppConfig, console: str) -> int:
+    from hilo_protocol.planview import print_plan
+    from hilo_protocol.web import feedback_for
+
     if app.mode == "plan":
         print_plan(app, rich=console == "rich", force_terminal=app.console == "rich")
         return 0
-    from hilo_protocol.web import feedback_for
-
     with feedback_for(app) as observers:  # the participant's page, if feedback.enabled
         if console == "rich":
             from hilo_protocol.console.live import run_live
@@ -107,16 +162,196 @@ def _task(cfg: DictConfig) -> int:
         return _run_plain(app, observers)
 
 
+def _task(cfg: DictConfig) -> int:
+    from hilo_protocol.config.load import validate
+    from hilo_protocol.engine.session import study_days
+
+    app = validate(cfg, available_participants())
+    console = _console_for(app)
+    days = study_days(app)
+    if app.day == "all":
+        last = app.protocol.days
+        if days:
+            log.info("day=all for %s: %s %s of %d to run", app.participant.id,
+                     "day" if len(days) == 1 else "days", ", ".join(map(str, days)), last)
+        else:  # the last day's run says so, prints its summary and touches nothing
+            log.info("day=all for %s: all %d days are complete", app.participant.id, last)
+            days = [last]
+    if app.mode == "plan":  # what a run would do now: the next day's plan
+        code = _run_day(dataclasses.replace(app, day=days[0]), console)
+        for later in days[1:]:
+            print(f"then day {later} (its plan: mode=plan day={later}, once day {later - 1} "
+                  "is complete)")
+        return code
+    for day in days:  # day=all: each day in turn; day N is the plain day=N run
+        if in_multirun() and _stop_requested():
+            log.warning("the multirun was stopped: day %d of %s not started (rerun the same "
+                        "command to resume)", day, app.participant.id)
+            return EXIT_INTERRUPTED
+        code = _run_day(dataclasses.replace(app, day=day), console)
+        if code:
+            return code
+    return 0
+
+
+def _sweep_dir() -> Path:
+    return Path(str(HydraConfig.get().sweep.dir))
+
+
+def _stop_requested() -> bool:
+    """Whether the multirun was stopped (Ctrl-C): jobs and days not begun must not begin."""
+    return _STOP_SIGNALLED.is_set() or (_sweep_dir() / STOP_FILE).exists()
+
+
+def _on_signal_in_worker(signum: int, _frame: object) -> None:
+    # Outside a session (its own handler stops it safely): remember it, start nothing more.
+    _STOP_SIGNALLED.set()
+
+
+def _catch_stop_signals(handler: Any) -> dict[int, Any]:
+    """Install ``handler`` for SIGINT and SIGTERM (main thread only); the previous ones."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+
+
+def _job_label(cfg: DictConfig) -> str:
+    """The participant a multirun job runs (its job number if the config cannot say)."""
+    try:
+        pid = OmegaConf.select(cfg, "participant.id", default=None)
+    except Exception:  # an unresolvable interpolation: validate() reports it
+        pid = None
+    return str(pid) if pid else f"job {HydraConfig.get().job.num}"
+
+
+def _job_logging(label: str, job_dir: Path) -> logging.Handler:
+    """Name the participant on every log line; keep the job's log in its sweep folder."""
+    label = label.replace("%", "%%")
+    logger = logging.getLogger("hilo_protocol")
+    for handler in logger.handlers:
+        handler.setFormatter(logging.Formatter(
+            f"%(asctime)s %(levelname)-7s [{label}] %(message)s", datefmt="%H:%M:%S"))
+    file = logging.FileHandler(job_dir / JOB_LOG, encoding="utf-8")
+    file.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(message)s"))
+    logger.addHandler(file)
+    return file
+
+
+def _close_log_handlers() -> None:
+    for handler in logging.getLogger("hilo_protocol").handlers:
+        handler.close()
+
+
 @hydra.main(config_path=str(conf_dir()), config_name="config", version_base="1.3")
-def _hydra_main(cfg: DictConfig) -> None:
+def _hydra_main(cfg: DictConfig) -> int:
+    _close_log_handlers()  # a previous job's (basic launcher: the same process)
     setup_logging()
+    if not in_multirun():
+        try:
+            code = _task(cfg)
+        except UserError as exc:
+            print(f"hilo-protocol: error: {exc}", file=sys.stderr)
+            code = EXIT_USER_ERROR
+        if code:
+            sys.exit(code)
+        return 0
+    # A multirun job: report, never exit, so a failed job does not stop the others.
+    label, job_dir = _job_label(cfg), Path(HydraConfig.get().runtime.output_dir)
+    file_log = _job_logging(label, job_dir)
+    previous = _catch_stop_signals(_on_signal_in_worker) if in_worker() else {}
+    error = None
     try:
         code = _task(cfg)
     except UserError as exc:
-        print(f"hilo-protocol: error: {exc}", file=sys.stderr)
-        code = EXIT_USER_ERROR
-    if code:
-        sys.exit(code)
+        error, code = str(exc), EXIT_USER_ERROR
+        if isinstance(exc, ParticipantLocked):
+            error += " (is this participant twice in the sweep?)"
+        log.error("error: %s", error)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        logging.getLogger("hilo_protocol").removeHandler(file_log)
+        file_log.close()
+    result = {"job": HydraConfig.get().job.num, "participant": label, "exit_code": code,
+              "error": error, "overrides": list(HydraConfig.get().overrides.task)}
+    (job_dir / JOB_RESULT).write_text(json.dumps(result, indent=1) + "\n")
+    if code == EXIT_INTERRUPTED and not in_worker():
+        sys.exit(code)  # Ctrl-C stops the whole sequential sweep, as for a single run
+    return code
+
+
+_REASONS = {EXIT_INTERRUPTED: "stopped safely (resumable: rerun the same command)",
+            EXIT_DEVICE_FAULT: "device fault, safe state reached (resumable)"}
+
+
+#: The sweep-starting process's own SIGINT/SIGTERM handlers, while a multirun runs.
+_MAIN_HANDLERS: dict[int, Any] = {}
+
+
+def _stop_multirun(sweep: Path) -> Any:
+    """The sweep-starting process's handler of Ctrl-C (and SIGTERM) during a multirun.
+
+    The first signal lets the running jobs stop safely (each gets the terminal's Ctrl-C
+    itself and journals it) and leaves :data:`STOP_FILE` so no further job or day starts;
+    the launcher is not interrupted, so the jobs' results still come back. A second one
+    stops at once (the launcher ends its workers; resumable like a power cut).
+    """
+    def handler(signum: int, _frame: object) -> None:
+        if (sweep / STOP_FILE).exists():
+            raise KeyboardInterrupt
+        sweep.mkdir(parents=True, exist_ok=True)
+        (sweep / STOP_FILE).write_text(f"{signal.Signals(signum).name} at "
+                                       f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')}\n")
+        print(f"hilo-protocol: {signal.Signals(signum).name}: running participants stop "
+              "safely, no new ones start (again to stop at once)", file=sys.stderr)
+    return handler
+
+
+class MultirunReport(Callback):
+    """Hydra callback (``hydra.callbacks`` in conf/config.yaml): the multirun's outcome.
+
+    While the sweep runs, Ctrl-C stops it safely (:func:`_stop_multirun`). When it ends,
+    it reads every job's ``result.json``, prints one line per failed job and sets the
+    exit code of the whole run: 0 if every job succeeded, else the largest exit code of
+    any job (130 stopped > 3 device fault > 2 mistake).
+    """
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        """Clear what a previous sweep left in the same sweep folder; catch Ctrl-C."""
+        sweep = Path(str(config.hydra.sweep.dir))
+        for old in [*sweep.glob(f"*/{JOB_RESULT}"), sweep / STOP_FILE]:
+            old.unlink(missing_ok=True)
+        _MAIN_HANDLERS.update(_catch_stop_signals(_stop_multirun(sweep)))
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        """Summarise the jobs on stderr and set the exit code."""
+        global _MULTIRUN_EXIT
+        for signum, handler in _MAIN_HANDLERS.items():
+            signal.signal(signum, handler)
+        _MAIN_HANDLERS.clear()
+        sweep = Path(str(config.hydra.sweep.dir))
+        results = []
+        for file in sweep.glob(f"*/{JOB_RESULT}"):
+            try:
+                results.append(json.loads(file.read_text()))
+            except (OSError, ValueError):
+                results.append({"job": file.parent.name, "exit_code": 1, "overrides": [],
+                                "error": f"unreadable {file}"})
+        results.sort(key=lambda r: str(r["job"]).zfill(9))
+        failed = [r for r in results if r["exit_code"]]
+        where = f"sweep folder {sweep} (a log per job)"
+        if not failed:
+            print(f"hilo-protocol: {len(results)} job{'s' * (len(results) != 1)} done; "
+                  f"{where}", file=sys.stderr)
+            return
+        print(f"hilo-protocol: {len(failed)} of {len(results)} job"
+              f"{'s' * (len(results) != 1)} failed; {where}:",
+              file=sys.stderr)
+        for r in failed:
+            reason = r.get("error") or _REASONS.get(r["exit_code"], "failed")
+            print(f"  #{r['job']} {' '.join(r.get('overrides', []))}: exit {r['exit_code']}: "
+                  f"{reason}", file=sys.stderr)
+        _MULTIRUN_EXIT = max(int(r["exit_code"]) for r in failed)
 
 
 def _config_dirs(argv: list[str]) -> list[Path]:
@@ -158,10 +393,39 @@ def group_options(group: str, folders: list[Path]) -> list[str]:
     return sorted(found)
 
 
+def hydra_group_options(group: str, folders: list[Path]) -> list[str] | None:
+    """Options of one of Hydra's own groups (``hydra/launcher``, ``hydra/sweeper``, ...).
+
+    As Hydra finds them: its own configs, its plugins' (joblib, submitit_local,
+    submitit_slurm, ...) and files in ``<config folder>/hydra/<group>/`` (ours, e.g.
+    ``hydra/launcher/slurm.yaml``, and a lab's ``--config-dir``). None if Hydra's
+    internals cannot be asked: Hydra then checks the choice itself.
+    """
+    try:
+        from hydra._internal.config_repository import ConfigRepository
+        from hydra._internal.utils import create_config_search_path
+        from hydra.core.object_type import ObjectType
+
+        search = create_config_search_path(str(folders[0]))
+        for folder in folders[1:]:
+            search.append("command-line", f"file://{folder.absolute()}")
+        return ConfigRepository(config_search_path=search).get_group_options(
+            group, ObjectType.CONFIG)
+    except Exception:  # another Hydra version: leave the check to Hydra
+        return None
+
+
 def _check_group_choices(argv: list[str], folders: list[Path]) -> None:
     for arg in argv:
         key, sep, value = arg.lstrip("+~").partition("=")
-        if not sep or key not in GROUPS or arg.startswith("~") or "," in value:
+        if not sep or arg.startswith("~") or "," in value:
+            continue
+        if key.startswith("hydra/"):
+            options = hydra_group_options(key, folders)
+            if options is not None and value not in options:
+                raise UserError(f"unknown {key} {value!r} (available: {', '.join(options)})")
+            continue
+        if key not in GROUPS:
             continue
         options = group_options(key, folders)
         if value not in options:
@@ -170,12 +434,21 @@ def _check_group_choices(argv: list[str], folders: list[Path]) -> None:
 
 def main() -> None:
     """Console-script entry point."""
+    global _MAIN_PID
+    _MAIN_PID = os.getpid()
     try:
         preflight(sys.argv[1:])
     except UserError as exc:
         print(f"hilo-protocol: error: {exc}", file=sys.stderr)
         sys.exit(EXIT_USER_ERROR)
-    _hydra_main()
+    try:
+        _hydra_main()
+    except KeyboardInterrupt:  # a second Ctrl-C during a multirun
+        print("hilo-protocol: stopped at once; rerun the same command to resume",
+              file=sys.stderr)
+        sys.exit(EXIT_INTERRUPTED)
+    if _MULTIRUN_EXIT:
+        sys.exit(_MULTIRUN_EXIT)
 
 
 if __name__ == "__main__":

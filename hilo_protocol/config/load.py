@@ -17,6 +17,7 @@ from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
 from hilo_protocol.config.schema import AppConfig, Condition, Phase
 from hilo_protocol.errors import UserError
+from hilo_protocol.optimizer.base import available_optimizers
 from hilo_protocol.resources import devices_dir, protocols_dir
 
 _GROUP_DIRS = {"protocol": protocols_dir, "device": devices_dir}
@@ -108,7 +109,10 @@ def check_ranges(app: AppConfig) -> None:
              d.limits.max_stiffness)
     _require(d.limits.max_torque_nm > 0, "device.limits.max_torque_nm", "> 0",
              d.limits.max_torque_nm)
-    _require(1 <= app.day <= pr.days, "day", f"between 1 and protocol.days={pr.days}", app.day)
+    if isinstance(app.day, str) and app.day.strip().isdecimal():
+        app.day = int(app.day)  # day: "2" in a YAML file means day 2, as it always did
+    _require(app.day == "all" or (isinstance(app.day, int) and 1 <= app.day <= pr.days), "day",
+             f"between 1 and protocol.days={pr.days}, or 'all'", app.day)
     _require(app.mode in ("run", "plan"), "mode", "'run' or 'plan'", app.mode)
     _require(app.console in ("auto", "rich", "plain"), "console", "'auto', 'rich' or 'plain'",
              app.console)
@@ -129,6 +133,15 @@ def _check_feedback(app: AppConfig) -> None:
 
 def _check_optimizer(app: AppConfig) -> None:
     o, limit = app.optimizer, app.device.limits.max_stiffness
+    names = available_optimizers()
+    _require(o.name in names, "optimizer.name", f"one of {', '.join(names)}", o.name)
+    _require(o.preset in ("paper", "pycma"), "optimizer.preset", "paper or pycma", o.preset)
+    for name in ("reevaluations", "startup_trials", "surrogate_after"):
+        _require(getattr(o, name) >= 0, f"optimizer.{name}", "an integer ≥ 0", getattr(o, name))
+    if o.name == "cmaes_noise":
+        _require(1 <= o.reevaluations <= o.popsize - 4, "optimizer.reevaluations",
+                 f"between 1 and popsize − 4 = {o.popsize - 4} (CMA-ES keeps ≥ 4 new samples)",
+                 o.reevaluations)
     _require(o.popsize >= 2, "optimizer.popsize", "≥ 2 (λ, candidates per generation)",
              o.popsize)
     # The tutorial's rates with μ = ⌊λ/2⌋ = 1 give c1 > c_c, which CMA-ES cannot use.

@@ -162,6 +162,9 @@ class OptimizerConfig:
     lower: list[float] = field(default_factory=lambda: [0.0, 0.0])
     upper: list[float] = field(default_factory=lambda: [400.0, 400.0])
     c_mean: float = 1.0
+    reevaluations: int = 1  # cmaes_noise: trials of each generation that re-evaluate
+    startup_trials: int = 7  # tpe: random trials before the model is used
+    surrogate_after: int = 3  # surrogate: generations before the model recommends
 
 
 @dataclass
@@ -274,7 +277,7 @@ class AppConfig:
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     device: DeviceConfig = field(default_factory=DeviceConfig)
     feedback: FeedbackConfig = field(default_factory=FeedbackConfig)
-    day: int = 1
+    day: int | str = 1  # a day 1 … protocol.days, or "all": every day in order
     data_dir: str = "data"
     realtime: bool = False
     mode: str = "run"

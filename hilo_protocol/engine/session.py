@@ -69,7 +69,9 @@ def optimizer_settings(app: AppConfig) -> OptimizerSettings:
     o = app.optimizer
     return OptimizerSettings(name=o.name, preset=o.preset, popsize=o.popsize, sigma0=o.sigma0,
                              mean0=tuple(o.mean0), lower=tuple(o.lower), upper=tuple(o.upper),
-                             c_mean=o.c_mean)
+                             c_mean=o.c_mean, reevaluations=o.reevaluations,
+                             startup_trials=o.startup_trials,
+                             surrogate_after=o.surrogate_after)
 
 
 def prepare(app: AppConfig) -> Prepared:
@@ -161,6 +163,19 @@ def describe_resume(prep: Prepared) -> str:
             f"({len(prep.plan.steps) - len(remaining)} of {len(prep.plan.steps)} steps done)")
 
 
+def study_days(app: AppConfig) -> list[int]:
+    """The days a run of ``app`` covers, in order.
+
+    ``day=N`` is ``[N]``. ``day=all`` is every day of the protocol the participant's
+    journal does not show as complete (``[]`` when all are).
+    """
+    if isinstance(app.day, int):
+        return [app.day]
+    folder = ParticipantFolder.of(app.data_dir, app.protocol.name, app.participant.id)
+    done = progress_from_events(read_journal(folder.journal).events).days_completed
+    return [d for d in range(1, app.protocol.days + 1) if d not in done]
+
+
 def run_session(app: AppConfig, observers: list[Observer] | None = None,
                 operator: Operator | None = None) -> int:
     """Run (or resume) the configured day; return the process exit code."""
@@ -171,6 +186,12 @@ def run_session(app: AppConfig, observers: list[Observer] | None = None,
         return 0
     prep.folder.create()
     with ParticipantLock(prep.folder.root) as lock, _signals_raise():
+        # Checked again under the lock: another process (a duplicate job of a parallel
+        # multirun, or a day=all run between two days) may have run this day meanwhile.
+        prep = prepare(app)
+        if app.day in prep.progress.days_completed:
+            log.info(describe_resume(prep))
+            return 0
         journal = Journal(prep.folder.journal)
         try:
             return _run_locked(prep, journal, observers, operator or AutoOperator(), lock)
