@@ -63,6 +63,7 @@ def main() -> None:
     command = [*script("hilo-protocol"), "--multirun", "hydra/launcher=joblib",
                "+participant=virtual", f"participant.seed=range(1,{n + 1})",
                f"optimizer={','.join(args.optimizers)}", "day=all", "console=plain",
+               "record=false",  # ~65 MB a participant-day otherwise: 30 GB for 250 studies
                "data_dir=rehearsal/${hydra:runtime.choices.optimizer}"]
     print(f"{n} participants × {len(args.optimizers)} optimisers in {work}", flush=True)
     t0 = time.monotonic()

@@ -13,6 +13,7 @@ defaults:
   - override hydra/hydra_logging: none
 
 # Which day of the study to run (1-based). Day N continues day N-1's optimiser.
+# day=all: every remaining day in order, in one process (multiruns, docs/scale-out.md).
 day: 1
 # Root of all data: <data_dir>/<study>/<participant>/ . Relative to the working directory.
 data_dir: ${oc.env:HILO_DATA_DIR,data}
@@ -24,6 +25,10 @@ mode: run
 console: auto
 # Resume even though the configuration changed the optimisation (journaled).
 accept_config_change: false
+# Record every sample to recordings/*.mcap (~65 MB a participant-day of the paper
+# protocol). record=false for large rehearsals: the journal and trials.csv still hold
+# every trial, its cost and the optimiser (docs/rehearse.md).
+record: true
 # The participant's live feedback page (docs/feedback.md). Off unless asked for:
 #   hilo-protocol +participant=S1 realtime=true feedback.enabled=true  → open the URL it logs
 feedback:

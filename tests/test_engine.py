@@ -140,3 +140,14 @@ def test_recorded_samples_reproduce_every_trial_cost(tmp_path: Path) -> None:
         trial = load_trial(folder, row["step"])
         assert trial.complete
         assert trial.recompute_cost().total == pytest.approx(float(row["cost"]), rel=1e-12)
+
+
+def test_settings_added_later_do_not_count_as_a_change_at_their_old_behaviour() -> None:
+    from hilo_protocol.engine.drift import ADDED_SETTINGS, diff_settings
+
+    old = {"optimizer.popsize": 7}
+    assert diff_settings(old, {**old, **ADDED_SETTINGS}) == []
+    changed = {**old, **ADDED_SETTINGS, "optimizer.surrogate_after": 5}
+    assert diff_settings(old, changed) == ["optimizer.surrogate_after: <absent> → 5"]
+    assert diff_settings({**old, "optimizer.startup_trials": 7}, old) == [
+        "optimizer.startup_trials: 7 → <absent>"]

@@ -139,3 +139,14 @@ def test_validation_differences_pair_conditions_within_a_round() -> None:
     diffs = power.validation_differences([trials])
     assert len(diffs.values) == 1
     assert diffs.values[0].tolist() == [-1.0, -0.5]
+
+
+def test_record_false_writes_no_recording_and_changes_nothing_else(cli) -> None:
+    args = ["+participant=S2", "protocol=quick", "day=1"]
+    assert cli.run(*args, "data_dir=with").returncode == 0
+    run = cli.run(*args, "data_dir=without", "record=false")
+    assert run.returncode == 0, run.stderr
+    with_rec, without = cli.cwd / "with/quick/S2", cli.cwd / "without/quick/S2"
+    assert list((with_rec / "recordings").glob("*.mcap"))
+    assert not list(without.rglob("*.mcap"))
+    assert (with_rec / "trials.csv").read_bytes() == (without / "trials.csv").read_bytes()

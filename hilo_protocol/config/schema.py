@@ -283,3 +283,4 @@ class AppConfig:
     mode: str = "run"
     console: str = "auto"
     accept_config_change: bool = False
+    record: bool = True  # write the session's MCAP recording (docs/recordings.md)

@@ -50,10 +50,19 @@ def optimisation_settings(app: AppConfig, path: ReferencePath) -> dict[str, Any]
     return out
 
 
+#: Settings added in later versions, with the value that behaves as before they existed:
+#: a study begun before them resumes without a "configuration change" when they have it.
+ADDED_SETTINGS: dict[str, Any] = {
+    "optimizer.reevaluations": 1, "optimizer.startup_trials": 7, "optimizer.surrogate_after": 3,
+}
+
+
 def diff_settings(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     """Readable lines ``key: old → new`` for every changed, added or removed key."""
     lines = []
     for key in sorted(set(old) | set(new)):
+        if key not in old and key in ADDED_SETTINGS and new.get(key) == ADDED_SETTINGS[key]:
+            continue
         if old.get(key, "<absent>") != new.get(key, "<absent>"):
             lines.append(f"{key}: {old.get(key, '<absent>')} → {new.get(key, '<absent>')}")
     return lines

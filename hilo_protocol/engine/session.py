@@ -215,11 +215,13 @@ def _run_locked(prep: Prepared, journal: Journal, observers: list[Observer],
                                   prep.folder.optimizer_state, progress)
     driver = _make_driver(app, prep.path, clock)
     session_number = progress.sessions + 1
-    recorder = Recorder(recording_path(prep.folder.recordings, app.day, session_number),
-                        config_yaml=OmegaConf.to_yaml(OmegaConf.structured(app)),
-                        plan=prep.plan, participant=app.participant.id,
-                        study=app.protocol.name, day=app.day, history=journal.events)
-    observers = [*observers, recorder]
+    recorder = None
+    if app.record:  # record=false (rehearsals of many virtual participants): no MCAP file
+        recorder = Recorder(recording_path(prep.folder.recordings, app.day, session_number),
+                            config_yaml=OmegaConf.to_yaml(OmegaConf.structured(app)),
+                            plan=prep.plan, participant=app.participant.id,
+                            study=app.protocol.name, day=app.day, history=journal.events)
+        observers = [*observers, recorder]
     parts = EngineParts(
         app=app, plan=prep.plan, weights=build_cost_weights(app), journal=journal,
         optimizer=optimizer, driver=driver,
@@ -262,7 +264,8 @@ def _run_locked(prep: Prepared, journal: Journal, observers: list[Observer],
         try:
             driver.close()
         finally:
-            recorder.close()
+            if recorder is not None:
+                recorder.close()
 
 
 def _stop_safely(engine: Engine, driver: object, reason: str) -> None:
