@@ -365,8 +365,11 @@ def _config_dirs(argv: list[str]) -> list[Path]:
     return dirs
 
 
-def preflight(argv: list[str]) -> None:
-    """Check every YAML file Hydra may compose parses, so a typo is one line, not a trace."""
+def preflight(argv: list[str]) -> list[str]:
+    """Check every YAML file Hydra may compose parses, so a typo is one line, not a trace.
+
+    Returns ``argv`` with overrides of schema keys made robust (see :func:`schema_overrides`).
+    """
     from hilo_protocol.config.load import load_yaml, register_shipped_groups
 
     folders = _config_dirs(argv)
@@ -377,6 +380,41 @@ def preflight(argv: list[str]) -> None:
             load_yaml(file)
     register_shipped_groups()
     _check_group_choices(argv, folders)
+    return schema_overrides(argv)
+
+
+def schema_overrides(argv: list[str]) -> list[str]:
+    """Check ``group.key=value`` overrides against the schema; let absent keys be set.
+
+    A key the schema does not know (``optimizer.foo=1``) is a one-line error listing the
+    keys it does know. A known key the chosen file does not list (``surrogate_after``
+    with ``optimizer=paper``) would make Hydra refuse the override; it is passed on as
+    ``++key=value`` (set or add), which means the same for keys the file lists.
+    """
+    import typing
+    from dataclasses import is_dataclass
+
+    from hilo_protocol.config.schema import AppConfig
+
+    out = []
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        parts = key.split(".")
+        if not sep or arg.startswith(("+", "~", "-")) or len(parts) < 2 \
+                or parts[0] not in GROUPS:
+            out.append(arg)
+            continue
+        node: Any = typing.get_type_hints(AppConfig)[parts[0]]
+        for depth, name in enumerate(parts[1:], start=1):
+            if not is_dataclass(node):
+                break  # a dict (device.options) or list: anything goes
+            hints = typing.get_type_hints(node)
+            if name not in hints:
+                where = ".".join(parts[:depth])
+                raise UserError(f"unknown key {key} ({where} has: {', '.join(hints)})")
+            node = hints[name]
+        out.append(f"++{arg}")
+    return out
 
 
 #: Config groups and where their options live besides the config folders.
@@ -437,7 +475,7 @@ def main() -> None:
     global _MAIN_PID
     _MAIN_PID = os.getpid()
     try:
-        preflight(sys.argv[1:])
+        sys.argv[1:] = preflight(sys.argv[1:])
     except UserError as exc:
         print(f"hilo-protocol: error: {exc}", file=sys.stderr)
         sys.exit(EXIT_USER_ERROR)

@@ -37,9 +37,13 @@ def test_unknown_participant_names_the_available_ones(cli: CLI) -> None:
     ("controller.dead_band_deg=-1", "controller.dead_band_deg"),
     ("+cost.unknown_key=1", "unknown_key"),
     ("device=nonexistent", "unknown device 'nonexistent' (available: "),
+    ("optimizer.foo=1", "unknown key optimizer.foo (optimizer has: name, preset"),
+    ("protocol.optimisation.trial_x=2", "unknown key protocol.optimisation.trial_x"),
+    ("optimizer.name=bayes", "optimizer.name must be one of cmaes, cmaes_noise, surrogate"),
+    ("optimizer=pycma_noise optimizer.reevaluations=5", "optimizer.reevaluations"),
 ])
 def test_bad_values_name_the_key(cli: CLI, override: str, needle: str) -> None:
-    run = cli.run("+participant=S1", override)
+    run = cli.run("+participant=S1", *override.split())
     assert_user_error(run, needle)
     assert not cli.data.exists()
 
@@ -79,3 +83,10 @@ def test_wrong_type_in_a_participant_file(cli: CLI) -> None:
     (lab / "P2.yaml").write_text("id: P2\ntrained_leg: middle\nseed: 3\n")
     run = cli.run("--config-dir", str(cli.cwd / "mylab"), "+participant=P2")
     assert_user_error(run, "participant.trained_leg", "middle")
+
+
+def test_a_schema_key_the_chosen_file_does_not_list_can_be_set(cli: CLI) -> None:
+    # optimizer=paper's file has no surrogate_after; Hydra alone would refuse the override
+    run = cli.run("+participant=S1", "protocol=quick", "optimizer=paper",
+                  "optimizer.surrogate_after=2", "mode=plan")
+    assert run.returncode == 0, run.stderr
