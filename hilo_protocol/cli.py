@@ -398,7 +398,7 @@ def schema_overrides(argv: list[str]) -> list[str]:
 
     out = []
     for arg in argv:
-        key, sep, value = arg.partition("=")
+        key, sep, _value = arg.partition("=")
         parts = key.split(".")
         if not sep or arg.startswith(("+", "~", "-")) or len(parts) < 2 \
                 or parts[0] not in GROUPS:
