@@ -10,6 +10,7 @@ measured in the same run.
 
     python bench/bench_optimizers.py                      # 50 participants, all optimisers
     python bench/bench_optimizers.py --participants 10    # a quicker look
+    python bench/bench_optimizers.py --first-seed 51      # another population (V51–V100)
     python bench/bench_optimizers.py --keep out/          # keep the data (default: temp)
 """
 
@@ -54,6 +55,9 @@ def main() -> None:
     """Run the population, score it, print the table and the timings."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--participants", type=int, default=50)
+    ap.add_argument("--first-seed", type=int, default=1,
+                    help="virtual participants first-seed … first-seed + participants − 1 "
+                         "(e.g. 51 for a population held out from the default one)")
     ap.add_argument("--optimizers", nargs="+", default=list(OPTIMIZERS))
     ap.add_argument("--keep", type=Path, default=None, help="data folder to keep")
     args = ap.parse_args()
@@ -61,7 +65,8 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     n = args.participants
     command = [*script("hilo-protocol"), "--multirun", "hydra/launcher=joblib",
-               "+participant=virtual", f"participant.seed=range(1,{n + 1})",
+               "+participant=virtual",
+               f"participant.seed=range({args.first_seed},{args.first_seed + n})",
                f"optimizer={','.join(args.optimizers)}", "day=all", "console=plain",
                "record=false",  # ~65 MB a participant-day otherwise: 30 GB for 250 studies
                "data_dir=rehearsal/${hydra:runtime.choices.optimizer}"]

@@ -162,3 +162,22 @@ def test_killed_surrogate_study_resumes_to_the_same_trials(cli, tmp_path) -> Non
                        result=result)
     assert result.kills >= 3
     assert (cli.participant("S1", "quick") / "trials.csv").read_bytes() == expected
+
+
+def test_a_joint_that_does_not_matter_gets_the_longer_length_scale() -> None:
+    rng = np.random.default_rng(2)
+    k = rng.uniform(0, 400, (70, 2))
+    cost = (2.0 + ((k[:, 0] - 250.0) / 100.0) ** 2) * np.exp(rng.normal(0, 0.05, 70))
+    fit = fit_surrogate(k, cost, np.arange(70) // 7, *BOX)
+    hip, knee = fit.lengthscale
+    assert knee > hip
+    point, _, _ = recommend(fit)
+    assert abs(point[0] - 250.0) < 30.0
+
+
+def test_the_warp_spreads_low_stiffness() -> None:
+    from hilo_protocol.optimizer.gp import warp
+
+    z = warp(np.array([[0.0, 100.0], [100.0, 400.0]]), *BOX)
+    assert z.tolist() == [[0.0, 0.5], [0.5, 1.0]]
+    assert warp(np.array([[-5.0, 500.0]]), *BOX).tolist() == [[0.0, 1.0]]

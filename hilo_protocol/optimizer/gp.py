@@ -4,16 +4,20 @@ Pure numpy, no randomness. The model of the cost ``J`` of trial ``t`` at stiffne
 ``k_t`` in bout (generation) ``b_t`` is::
 
     log J_t = c + f(k_t) + u(b_t) + ε_t
-    f ~ GP(0, s² · Matérn-5/2(‖k − k'‖ / ℓ)),   u(b) ~ N(0, s²·τ),   ε ~ N(0, s²·ρ)
+    f ~ GP(0, s² · Matérn-5/2(‖(z − z') / ℓ‖)),   u(b) ~ N(0, s²·τ),   ε ~ N(0, s²·ρ)
 
-on stiffness scaled to the unit box. ``u`` is a bout effect: every bout is walked after a
+on warped stiffness ``z = √((k − lower) / (upper − lower))`` per joint, with one length
+scale per joint (ℓ_hip, ℓ_knee). The square root is the controller's own geometry —
+its damping is ``c_cr·√K`` — and it spreads out the low stiffnesses, where the cost
+changes steeply (a joint with no stiffness is a cliff), against the flat high ones.
+``u`` is a bout effect: every bout is walked after a
 break, in its own state of learning, fatigue and rest, so trials of a bout share an
 offset that says nothing about stiffness (the drift of a human participant). The log
 makes the model multiplicative: a noisy trial far up a steep side of the landscape does
 not dominate the fit. The constant ``c`` is estimated by generalised least squares,
 ``s²`` in closed form, and ``(ℓ, ρ, τ)`` by maximum likelihood over a fixed grid
 (:data:`LENGTHSCALES`, :data:`NOISE_RATIOS`, :data:`BOUT_RATIOS`) — deterministic and
-cheap (a 70 × 70 Cholesky per grid point).
+cheap (a 70 × 70 Cholesky per grid point, ~0.2 s a fit).
 
 :func:`recommend` returns the point of a grid over the box where the posterior of
 ``f`` is lowest after a support penalty: ``μ + κ·r``, with ``μ`` the posterior mean of
@@ -25,22 +29,23 @@ so the recommendation does not chase a single lucky trial or extrapolate into a 
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = ["BOUT_RATIOS", "DEFAULT_KAPPA", "LENGTHSCALES", "NOISE_RATIOS", "SurrogateFit",
-           "fit_surrogate", "recommend"]
+           "fit_surrogate", "recommend", "warp"]
 
-#: Candidate length scales ℓ of the Matérn kernel, as fractions of the box width.
+#: Candidate length scales ℓ of the Matérn kernel per joint, in warped units (0 … 1).
 LENGTHSCALES: tuple[float, ...] = (0.08, 0.12, 0.18, 0.27, 0.4, 0.6)
 #: Candidate trial-noise variances ρ, relative to the signal variance s².
 NOISE_RATIOS: tuple[float, ...] = (0.03, 0.1, 0.3, 1.0, 3.0)
 #: Candidate bout-effect variances τ, relative to s².
 BOUT_RATIOS: tuple[float, ...] = (0.0, 0.1, 0.3, 1.0)
 #: Weight κ of the posterior standard deviation in the recommendation's bound.
-DEFAULT_KAPPA = 2.0
+DEFAULT_KAPPA = 1.0
 #: Points per axis of the recommendation grid over the box.
 GRID_POINTS = 41
 
@@ -50,8 +55,19 @@ def _matern52(d: np.ndarray) -> np.ndarray:
     return (1.0 + s + s * s / 3.0) * np.exp(-s)
 
 
-def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.sum((a[:, None, :] - b[None, :, :]) ** 2, axis=-1))
+def _differences(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-joint differences ``(len(a), len(b), d)``."""
+    return a[:, None, :] - b[None, :, :]
+
+
+def _distances(diff: np.ndarray, lengthscales: tuple[float, ...]) -> np.ndarray:
+    return np.sqrt(np.sum((diff / np.asarray(lengthscales)) ** 2, axis=-1))
+
+
+def warp(stiffness: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """The model's input coordinates: ``√`` of the stiffness scaled to [0, 1] per joint."""
+    x = (np.asarray(stiffness, dtype=float) - lower) / (upper - lower)
+    return np.sqrt(np.clip(x, 0.0, 1.0))
 
 
 @dataclass(frozen=True)
@@ -60,10 +76,10 @@ class SurrogateFit:
 
     lower: np.ndarray  # box, Nm/rad
     upper: np.ndarray
-    points: np.ndarray  # (n, d) stiffnesses scaled to the unit box
+    points: np.ndarray  # (n, d) warped stiffnesses (:func:`warp`)
     alpha: np.ndarray  # K⁻¹ (y − c)
     cholesky: np.ndarray  # L with L·Lᵀ = K (the kernel matrix over s²)
-    lengthscale: float
+    lengthscale: tuple[float, ...]  # one per joint, in warped units
     noise_ratio: float
     bout_ratio: float
     signal_variance: float
@@ -76,8 +92,8 @@ class SurrogateFit:
         ``stiffness`` is ``(m, d)`` in Nm/rad; the second array lies in [0, 1]: 0 where
         the trials pin ``f`` down, 1 where they say nothing about it.
         """
-        z = (np.asarray(stiffness, dtype=float) - self.lower) / (self.upper - self.lower)
-        kx = _matern52(_distances(z, self.points) / self.lengthscale)
+        z = warp(stiffness, self.lower, self.upper)
+        kx = _matern52(_distances(_differences(z, self.points), self.lengthscale))
         mean = self.constant + kx @ self.alpha
         v = np.linalg.solve(self.cholesky, kx.T)
         return mean, np.sqrt(np.clip(1.0 - np.sum(v * v, axis=0), 0.0, 1.0))
@@ -99,13 +115,13 @@ def fit_surrogate(stiffness: np.ndarray, cost: np.ndarray, bout: np.ndarray,
         raise ValueError("the surrogate models log cost: every cost must be > 0")
     y = np.log(j)
     n = len(y)
-    z = (x - lo) / (hi - lo)
-    base = _distances(z, z)
+    z = warp(x, lo, hi)
+    diff = _differences(z, z)
     same_bout = (b[:, None] == b[None, :]).astype(float)
     ones = np.ones(n)
     best: SurrogateFit | None = None
-    for ell in LENGTHSCALES:
-        kf = _matern52(base / ell)
+    for ell in itertools.product(LENGTHSCALES, repeat=len(lo)):
+        kf = _matern52(_distances(diff, ell))
         for rho in NOISE_RATIOS:
             for tau in BOUT_RATIOS:
                 k = kf + rho * np.eye(n) + tau * same_bout
@@ -117,9 +133,9 @@ def fit_surrogate(stiffness: np.ndarray, cost: np.ndarray, bout: np.ndarray,
                 ll = -0.5 * n * math.log(s2) - float(np.sum(np.log(np.diag(chol))))
                 if best is None or ll > best.log_likelihood + 1e-12:
                     best = SurrogateFit(lower=lo, upper=hi, points=z, alpha=alpha,
-                                        cholesky=chol, lengthscale=ell, noise_ratio=rho,
-                                        bout_ratio=tau, signal_variance=s2, constant=c,
-                                        log_likelihood=ll)
+                                        cholesky=chol, lengthscale=tuple(ell),
+                                        noise_ratio=rho, bout_ratio=tau, signal_variance=s2,
+                                        constant=c, log_likelihood=ll)
     assert best is not None
     return best
 

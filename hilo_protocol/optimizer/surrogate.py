@@ -85,7 +85,8 @@ class SurrogateCMAESOptimizer(Optimizer):
         point, cost, uncertainty = recommend(fit)
         self._recommendation = point
         self._status = {"model": "gp", "predicted_cost": cost, "uncertainty": uncertainty,
-                        "lengthscale": fit.lengthscale, "noise_ratio": fit.noise_ratio,
+                        "lengthscale_hip": fit.lengthscale[0],
+                        "lengthscale_knee": fit.lengthscale[-1], "noise_ratio": fit.noise_ratio,
                         "bout_ratio": fit.bout_ratio}
 
     # -- state ----------------------------------------------------------------------
