@@ -150,3 +150,4 @@ def test_record_false_writes_no_recording_and_changes_nothing_else(cli) -> None:
     assert list((with_rec / "recordings").glob("*.mcap"))
     assert not list(without.rglob("*.mcap"))
     assert (with_rec / "trials.csv").read_bytes() == (without / "trials.csv").read_bytes()
+    assert "(journal.jsonl, trials.csv)" in run.stdout and "recordings/" not in run.stdout

@@ -53,7 +53,8 @@ class DaySummary:
         for condition, cost in self.final.items():
             out.append(f"  final {condition:<19} {cost:.4f}")
         if self.folder is not None:
-            out.append(f"  data: {self.folder} (journal.jsonl, trials.csv, recordings/)")
+            files = "journal.jsonl, trials.csv" + (", recordings/" if self.recordings else "")
+            out.append(f"  data: {self.folder} ({files})")
             for name in self.recordings:
                 out.append(f"    recordings/{name}")
         return out
@@ -81,8 +82,9 @@ class DaySummary:
                 table.add_row(f"final: {condition}", f"{cost:.4f}", "")
             parts.append(table)
         if self.folder is not None:
+            files = "journal.jsonl, trials.csv" + (", recordings/" if self.recordings else "")
             parts.append(Text.assemble(("data  ", "dim"), str(self.folder),
-                                       (" (journal.jsonl, trials.csv, recordings/)", "dim")))
+                                       (f" ({files})", "dim")))
         state = "complete" if self.complete else "stopped — rerun the same command to resume"
         return Panel(Group(*parts), title=f"day {self.day} {state} · {self.participant} · "
                      f"{self.study}", title_align="left")
