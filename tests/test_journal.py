@@ -102,3 +102,27 @@ def test_stale_lock_of_a_killed_process_is_taken_over(tmp_path) -> None:
     lock.acquire()
     assert lock.previous_holder == holder
     lock.release()
+
+
+def test_a_stop_signal_during_a_critical_section_is_handled_after_it() -> None:
+    import os
+    import signal
+
+    from hilo_protocol.storage.atomic import critical_section
+
+    seen: list[str] = []
+
+    def stop(signum: int, frame: object) -> None:
+        seen.append("handler")
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, stop)
+    try:
+        with pytest.raises(KeyboardInterrupt), critical_section():
+            os.kill(os.getpid(), signal.SIGINT)
+            sum(range(10_000))  # bytecode boundaries where a handler could run
+            seen.append("write whole")
+        assert seen == ["write whole", "handler"]
+        assert signal.getsignal(signal.SIGINT) is stop
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import tempfile
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -12,14 +13,38 @@ from pathlib import Path
 from hilo_protocol.storage.crash import crashpoint
 
 
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 @contextmanager
 def critical_section() -> Iterator[None]:
-    """Defer SIGINT and SIGTERM until a write is whole (a second Ctrl-C tears nothing)."""
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    """Defer SIGINT and SIGTERM until a write is whole (a second Ctrl-C tears nothing).
+
+    Blocking the signals is not enough on its own: a signal that arrived just before
+    the mask was set has already been taken by the C-level handler, and Python would
+    run its handler at the next bytecode boundary — inside the write. So in the main
+    thread the Python handlers are also swapped for one that only notes the signal; the
+    real handlers run once the write is whole.
+    """
+    pending: list[int] = []
+    previous: dict[int, object] = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum in _STOP_SIGNALS:
+            if signal.getsignal(signum) is not None:  # None: not installed from Python
+                previous[signum] = signal.signal(signum, lambda n, _f: pending.append(n))
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, set(_STOP_SIGNALS))
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)  # held signals arrive (noted)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)  # type: ignore[arg-type]
+        for signum in dict.fromkeys(pending):
+            handler = previous.get(signum)
+            if callable(handler):
+                handler(signum, None)
+            elif handler == signal.SIG_DFL:
+                os.kill(os.getpid(), signum)
 
 
 def fsync_dir(folder: Path) -> None:
