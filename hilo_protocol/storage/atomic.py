@@ -12,7 +12,6 @@ from pathlib import Path
 
 from hilo_protocol.storage.crash import crashpoint
 
-
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
