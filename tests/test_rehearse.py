@@ -148,6 +148,6 @@ def test_record_false_writes_no_recording_and_changes_nothing_else(cli) -> None:
     assert run.returncode == 0, run.stderr
     with_rec, without = cli.cwd / "with/quick/S2", cli.cwd / "without/quick/S2"
     assert list((with_rec / "recordings").glob("*.mcap"))
-    assert not list(without.rglob("*.mcap"))
+    assert not list(without.rglob("*.mcap")) and not (without / "recordings").exists()
     assert (with_rec / "trials.csv").read_bytes() == (without / "trials.csv").read_bytes()
     assert "(journal.jsonl, trials.csv)" in run.stdout and "recordings/" not in run.stdout

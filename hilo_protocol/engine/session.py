@@ -184,7 +184,7 @@ def run_session(app: AppConfig, observers: list[Observer] | None = None,
     log.info(describe_resume(prep))
     if app.day in prep.progress.days_completed:
         return 0
-    prep.folder.create()
+    prep.folder.root.mkdir(parents=True, exist_ok=True)  # the lock file lives there
     with ParticipantLock(prep.folder.root) as lock, _signals_raise():
         # Checked again under the lock: another process (a duplicate job of a parallel
         # multirun, or a day=all run between two days) may have run this day meanwhile.
@@ -192,6 +192,7 @@ def run_session(app: AppConfig, observers: list[Observer] | None = None,
         if app.day in prep.progress.days_completed:
             log.info(describe_resume(prep))
             return 0
+        prep.folder.create(recordings=app.record)
         journal = Journal(prep.folder.journal)
         try:
             return _run_locked(prep, journal, observers, operator or AutoOperator(), lock)

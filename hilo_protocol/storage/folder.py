@@ -42,7 +42,7 @@ class ParticipantFolder:
         """MCAP recordings, one per session (see docs/recordings.md)."""
         return self.root / "recordings"
 
-    def create(self) -> None:
-        """Make the folder and its subfolders."""
-        for folder in (self.root, self.sessions, self.recordings):
+    def create(self, recordings: bool = True) -> None:
+        """Make the folder and its subfolders (``recordings/`` only if recording)."""
+        for folder in (self.root, self.sessions, *([self.recordings] if recordings else [])):
             folder.mkdir(parents=True, exist_ok=True)
