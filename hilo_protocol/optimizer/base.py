@@ -224,6 +224,19 @@ class Optimizer(ABC):
         """Rebuild an instance from the payload that follows the snapshot header."""
 
 
+def pending_to_state(pending: Sequence[Candidate] | None) -> list[tuple] | None:
+    """A pending population as plain tuples for a snapshot payload (None stays None)."""
+    return None if pending is None else [
+        (c.generation, c.index, c.sampled, c.applied) for c in pending]
+
+
+def pending_from_state(state: Sequence[Sequence] | None) -> tuple[Candidate, ...] | None:
+    """The inverse of :func:`pending_to_state`."""
+    return None if state is None else tuple(
+        Candidate(generation=g, index=i, sampled=tuple(s), applied=tuple(a))
+        for g, i, s, a in state)
+
+
 def pack_snapshot(name: str, payload: bytes) -> bytes:
     """Prefix ``payload`` with the snapshot header naming optimiser ``name``."""
     return b"%s %d %s\n" % (_MAGIC, SNAPSHOT_FORMAT_VERSION, name.encode("ascii")) + payload

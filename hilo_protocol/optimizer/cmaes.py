@@ -61,6 +61,8 @@ from hilo_protocol.optimizer.base import (
     Optimizer,
     OptimizerSettings,
     pack_snapshot,
+    pending_from_state,
+    pending_to_state,
 )
 
 __all__ = ["PRESETS", "CMAESOptimizer"]
@@ -183,8 +185,7 @@ class CMAESOptimizer(Optimizer):
             "seed": self._seed,
             "cma_version": _pycma.CMA_VERSION,
             "generation": self._generation,
-            "pending": None if self._pending is None else [
-                (c.generation, c.index, c.sampled, c.applied) for c in self._pending],
+            "pending": pending_to_state(self._pending),
             "pending_x": self._pending_x,
             "es": self._es,
         }
@@ -211,8 +212,6 @@ class CMAESOptimizer(Optimizer):
         self._es = es
         self._generation = generation
         pending = state["pending"]
-        self._pending = None if pending is None else tuple(
-            Candidate(generation=g, index=i, sampled=tuple(s), applied=tuple(a))
-            for g, i, s, a in pending)
+        self._pending = pending_from_state(pending)
         self._pending_x = state["pending_x"]
         return self

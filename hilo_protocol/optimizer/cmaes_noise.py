@@ -71,7 +71,14 @@ from typing import Any, ClassVar
 import numpy as np
 
 from hilo_protocol.optimizer import _box, _pycma
-from hilo_protocol.optimizer.base import Candidate, Optimizer, OptimizerSettings, pack_snapshot
+from hilo_protocol.optimizer.base import (
+    Candidate,
+    Optimizer,
+    OptimizerSettings,
+    pack_snapshot,
+    pending_from_state,
+    pending_to_state,
+)
 from hilo_protocol.optimizer.cmaes import PRESETS, CMAESOptimizer
 
 __all__ = ["MIN_NEW_SAMPLES", "NoiseHandlingCMAESOptimizer", "UpFrontNoiseHandler"]
@@ -270,8 +277,7 @@ class NoiseHandlingCMAESOptimizer(Optimizer):
             "cma_version": _pycma.CMA_VERSION,
             "cmaes": self._cma.save(),
             "handler": self._handler,
-            "pending": None if self._pending is None else [
-                (c.generation, c.index, c.sampled, c.applied) for c in self._pending],
+            "pending": pending_to_state(self._pending),
             "pending_reeval_x": self._pending_reeval_x,
             "last_factor": self._last_factor,
         }
@@ -299,9 +305,7 @@ class NoiseHandlingCMAESOptimizer(Optimizer):
         self._upper = np.array(settings.upper)
         self._cma = inner
         self._handler = handler
-        self._pending = None if pending is None else tuple(
-            Candidate(generation=g, index=i, sampled=tuple(s), applied=tuple(a))
-            for g, i, s, a in pending)
+        self._pending = pending_from_state(pending)
         self._pending_reeval_x = reeval_x
         self._last_factor = last_factor
         return self

@@ -77,7 +77,14 @@ from typing import Any, ClassVar
 import numpy as np
 
 from hilo_protocol.optimizer import _box
-from hilo_protocol.optimizer.base import Candidate, Optimizer, OptimizerSettings, pack_snapshot
+from hilo_protocol.optimizer.base import (
+    Candidate,
+    Optimizer,
+    OptimizerSettings,
+    pack_snapshot,
+    pending_from_state,
+    pending_to_state,
+)
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -254,8 +261,7 @@ class TPEOptimizer(Optimizer):
             "optuna_version": OPTUNA_VERSION,
             "generation": self._generation,
             "study": self._study,
-            "pending": None if self._pending is None else [
-                (c.generation, c.index, c.sampled, c.applied) for c in self._pending],
+            "pending": pending_to_state(self._pending),
             "pending_numbers": self._pending_numbers,
             "last_points": self._last_points,
         }
@@ -288,9 +294,7 @@ class TPEOptimizer(Optimizer):
         self._sampler_settings = _sampler_settings(settings, seed)
         self._study = study
         self._generation = generation
-        self._pending = None if pending is None else tuple(
-            Candidate(generation=g, index=i, sampled=tuple(s), applied=tuple(a))
-            for g, i, s, a in pending)
+        self._pending = pending_from_state(pending)
         self._pending_numbers = None if numbers is None else [int(n) for n in numbers]
         self._last_points = last_points
         return self
