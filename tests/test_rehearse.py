@@ -74,7 +74,10 @@ def test_report_scores_every_optimiser_on_the_same_participants(rehearsal: Path)
         rows = list(csv.DictReader(f))
     assert len(rows) == 3 * 2 * (1 + 2 + 2)  # participants × evaluations × methods
     assert all(float(r["regret"]) >= 0 for r in rows)
-    assert min(float(r["regret"]) for r in rows if r["seed"] == rows[0]["seed"]) >= 0
+    for r in rows:  # regret is relative to the participant's least known true cost
+        assert float(r["regret"]) == pytest.approx(
+            (float(r["true_cost"]) - float(r["optimum_cost"])) / float(r["optimum_cost"]))
+    assert len({r["optimum_cost"] for r in rows if r["seed"] == rows[0]["seed"]}) == 1
     # the surrogate's best observed trial is the paper's: same trials, same costs
     by = {(r["participant"], r["method"], r["evaluations"]): r for r in rows}
     for p in ("S1", "S2", "S3"):
