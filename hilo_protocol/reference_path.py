@@ -78,6 +78,13 @@ class ReferencePath:
         return self.points[self.closest_index(q)]
 
 
+#: The largest gap (degrees, per joint) between a CSV path's last and first row that is
+#: bridged; beyond it the file is refused (``path.max_closing_gap_deg``). A recorded cycle
+#: from heel strike to heel strike closes to within stride-to-stride variability (≤ 3.1°
+#: in the simulated participants S1–S6), the normative path to ≤ 1° at 20 rows or more.
+MAX_CLOSING_GAP_DEG = 10.0
+
+
 def path_from_fourier(coefficients: dict[str, dict[str, object]], points: int) -> ReferencePath:
     """Sample a Fourier description (degrees) at ``points`` phases into a path in radians."""
     phase = np.arange(points) / points
@@ -104,11 +111,27 @@ def path_from_samples(hip_deg: np.ndarray, knee_deg: np.ndarray, points: int) ->
     return ReferencePath(np.radians(np.column_stack([hip_r, knee_r])))
 
 
-def load_path_csv(path: Path, points: int, hip_column: str = "hip", knee_column: str = "knee"
-                  ) -> ReferencePath:
+def closing_gap_deg(hip_deg: np.ndarray, knee_deg: np.ndarray) -> tuple[float, float]:
+    """The (hip, knee) gap in degrees between one cycle's last and first sample.
+
+    A last sample that repeats the first (0 % and 100 %) closes the cycle: its gap is the
+    one before it, as :func:`path_from_samples` drops it.
+    """
+    hip = np.asarray(hip_deg, dtype=float)
+    knee = np.asarray(knee_deg, dtype=float)
+    if hip.size > 2 and np.isclose(hip[0], hip[-1]) and np.isclose(knee[0], knee[-1]):
+        hip, knee = hip[:-1], knee[:-1]
+    return float(abs(hip[-1] - hip[0])), float(abs(knee[-1] - knee[0]))
+
+
+def load_path_csv(path: Path, points: int, hip_column: str = "hip", knee_column: str = "knee",
+                  max_closing_gap_deg: float = MAX_CLOSING_GAP_DEG) -> ReferencePath:
     """Load a lab's reference path: a CSV with hip and knee angle columns (degrees).
 
-    Raises :class:`UserError` naming the file and the problem for anything malformed.
+    The rows are one closed gait cycle: a gap of up to ``max_closing_gap_deg`` (either
+    joint) between the last row and the first is bridged by the path's closing segment;
+    a larger one is refused. Raises :class:`UserError` naming the file and the problem
+    for anything malformed.
     """
     path = Path(path)
     if not path.is_file():
@@ -135,4 +158,11 @@ def load_path_csv(path: Path, points: int, hip_column: str = "hip", knee_column:
         raise UserError(f"reference path {path}: needs at least 3 rows, found {hip.size}")
     if not (np.all(np.isfinite(hip)) and np.all(np.isfinite(knee))):
         raise UserError(f"reference path {path}: angles must be finite numbers")
+    gap_hip, gap_knee = closing_gap_deg(hip, knee)
+    if max(gap_hip, gap_knee) > max_closing_gap_deg:
+        raise UserError(
+            f"reference path {path}: does not close — its last row is {gap_hip:.1f}° (hip) "
+            f"and {gap_knee:.1f}° (knee) from its first, more than "
+            f"path.max_closing_gap_deg={max_closing_gap_deg:g}°: give one gait cycle "
+            "(heel strike to heel strike), or raise path.max_closing_gap_deg")
     return path_from_samples(hip, knee, points)

@@ -7,5 +7,8 @@ csv_file: ???
 hip_column: hip
 knee_column: knee
 points: 1000
+# The rows must close: a gap of up to this many degrees (either joint) between the last
+# row and the first is bridged; a larger one is refused, naming the file and the gap.
+max_closing_gap_deg: 10.0
 offset_deg: {hip: 0.0, knee: 0.0}
 scale: {hip: 1.0, knee: 1.0}

@@ -21,7 +21,7 @@ def build_reference_path(cfg: ReferencePathConfig) -> ReferencePath:
         if not cfg.csv_file:
             raise UserError("invalid config: path.csv_file is required when path.source=csv")
         path = load_path_csv(Path(cfg.csv_file).expanduser(), cfg.points, cfg.hip_column,
-                             cfg.knee_column)
+                             cfg.knee_column, cfg.max_closing_gap_deg)
     else:
         if cfg.fourier is None:
             raise UserError("invalid config: path.fourier is required when path.source=fourier")

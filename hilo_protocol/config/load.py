@@ -7,8 +7,10 @@ unknown key, a missing value or an out-of-range number.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
+from typing import Any
 
 import yaml
 from hydra.core.config_store import ConfigStore
@@ -16,11 +18,20 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
 from hilo_protocol.config.schema import AppConfig, Condition, Phase
+from hilo_protocol.cost import kept_samples
 from hilo_protocol.errors import UserError
 from hilo_protocol.optimizer.base import available_optimizers
 from hilo_protocol.resources import devices_dir, protocols_dir
 
 _GROUP_DIRS = {"protocol": protocols_dir, "device": devices_dir}
+
+#: The longest trial (and familiarisation walk) a protocol may ask for: one hour. A trial's
+#: samples are held in memory until it is scored (≈ 150 MB more for an hour at 100 Hz).
+MAX_TRIAL_S = 3600.0
+#: The longest break a protocol may ask for: a day.
+MAX_BREAK_S = 86400.0
+#: Eq. 1's effort term averages over N − 1 samples: a trial must keep at least 2.
+MIN_KEPT_SAMPLES = 2
 
 
 def register_shipped_groups() -> None:
@@ -81,12 +92,76 @@ def _finite(x: float) -> bool:
     return isinstance(x, (int, float)) and math.isfinite(x)
 
 
+def numeric_leaves(value: Any, key: str = "") -> list[tuple[str, float]]:
+    """Every number in a config object, by its full key (``optimizer.mean0[1]``).
+
+    Walks dataclass fields, dict values (``device.options``) and list items; booleans
+    are not numbers here.
+    """
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        children: list[tuple[str, Any]] = [
+            (f"{key}.{f.name}" if key else f.name, getattr(value, f.name))
+            for f in dataclasses.fields(value)]
+    elif isinstance(value, dict):
+        children = [(f"{key}.{k}" if key else str(k), v) for k, v in value.items()]
+    elif isinstance(value, (list, tuple)):
+        children = [(f"{key}[{i}]", v) for i, v in enumerate(value)]
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        return [(key, value)]
+    else:
+        return []
+    return [leaf for child_key, child in children for leaf in numeric_leaves(child, child_key)]
+
+
+def check_finite(app: AppConfig) -> None:
+    """Refuse nan and ±inf anywhere in the config (the journal stores JSON, which has none)."""
+    for key, value in numeric_leaves(app):
+        # an int is always finite (and may be too large for a float)
+        _require(isinstance(value, int) or math.isfinite(value), key, "a finite number",
+                 value)
+
+
+def first_kept_sample(discard_s: float, rate_hz: float) -> int:
+    """Index of the first sample at ``i / rate_hz`` that is scored after ``discard_s``."""
+    first = max(math.ceil(discard_s * rate_hz) - 1, 0)  # the float product is off by ≤ 1
+    while not kept_samples([first / rate_hz], discard_s)[0]:
+        first += 1
+    return first
+
+
+def kept_sample_count(trial_s: float, discard_s: float, rate_hz: float) -> int:
+    """How many samples of a ``trial_s`` trial at ``rate_hz`` are scored after ``discard_s``.
+
+    As the drivers sample: ``round(trial_s · rate_hz)`` samples at ``i / rate_hz``, kept
+    from ``discard_s`` on (:func:`hilo_protocol.cost.kept_samples`).
+    """
+    return max(round(trial_s * rate_hz) - first_kept_sample(discard_s, rate_hz), 0)
+
+
+def _check_trial_length(key: str, trial_s: float, discard_s: float, rate_hz: float,
+                        hint: str = "") -> None:
+    """``protocol.<key>`` is a trial of ``trial_s`` whose first ``discard_s`` are not scored."""
+    _require(0 < trial_s <= MAX_TRIAL_S, f"protocol.{key}",
+             f"> 0 s and ≤ {MAX_TRIAL_S:g} s (one hour{hint})", trial_s)
+    _require(0 <= discard_s < trial_s, f"protocol.{key.replace('trial_s', 'discard_s')}",
+             f"in [0, trial_s={trial_s:g}) s", discard_s)
+    if kept_sample_count(trial_s, discard_s, rate_hz) < MIN_KEPT_SAMPLES:
+        after = f" after discarding {discard_s:g} s" if discard_s else ""
+        _require(False, f"protocol.{key}",
+                 f"≥ {(first_kept_sample(discard_s, rate_hz) + MIN_KEPT_SAMPLES) / rate_hz:g}"
+                 f" s: the cost needs at least "
+                 f"{MIN_KEPT_SAMPLES} samples at device.rate_hz={rate_hz:g}{after}", trial_s)
+
+
 def check_ranges(app: AppConfig) -> None:
-    """Check every number is in its range and the parts agree with each other."""
+    """Check every number is finite and in its range, and the parts agree with each other."""
+    check_finite(app)
     p, c, k, pr, d = (app.participant, app.controller, app.cost, app.protocol, app.device)
     _require(bool(p.id.strip()), "participant.id", "a non-empty id", p.id)
     _require(_finite(p.untrained_stiffness) and p.untrained_stiffness >= 0,
              "participant.untrained_stiffness", "a number ≥ 0 Nm/rad", p.untrained_stiffness)
+    _require(app.path.max_closing_gap_deg >= 0, "path.max_closing_gap_deg", "≥ 0°",
+             app.path.max_closing_gap_deg)
     _require(c.dead_band_deg >= 0 and _finite(c.dead_band_deg), "controller.dead_band_deg",
              "a number ≥ 0", c.dead_band_deg)
     _require(c.critical_damping >= 0, "controller.critical_damping", "≥ 0", c.critical_damping)
@@ -103,8 +178,8 @@ def check_ranges(app: AppConfig) -> None:
     _require(k.normalisation in ("as_printed", "squared"), "cost.normalisation",
              "'as_printed' or 'squared'", k.normalisation)
     _check_optimizer(app)
-    _check_protocol(app)
     _require(d.rate_hz > 0 and _finite(d.rate_hz), "device.rate_hz", "> 0", d.rate_hz)
+    _check_protocol(app)
     _require(d.limits.max_stiffness > 0, "device.limits.max_stiffness", "> 0",
              d.limits.max_stiffness)
     _require(d.limits.max_torque_nm > 0, "device.limits.max_torque_nm", "> 0",
@@ -174,24 +249,26 @@ def _check_protocol(app: AppConfig) -> None:
     if Phase.familiarisation in pr.sequence:
         _require(all(1 <= d <= pr.days for d in f.days), "protocol.familiarisation.days",
                  f"days between 1 and protocol.days={pr.days}", f.days)
-    for key, value, low in (
-        ("familiarisation.duration_s", f.duration_s, 0.0),
-        ("familiarisation.break_after_s", f.break_after_s, 0.0),
-        ("optimisation.break_s", op.break_s, 0.0),
-        ("validation.break_between_rounds_s", v.break_between_rounds_s, 0.0),
+    for key, value in (
+        ("familiarisation.break_after_s", f.break_after_s),
+        ("optimisation.break_s", op.break_s),
+        ("validation.break_between_rounds_s", v.break_between_rounds_s),
     ):
-        _require(_finite(value) and value >= low, f"protocol.{key}", f"≥ {low} s", value)
+        _require(_finite(value) and 0 <= value <= MAX_BREAK_S, f"protocol.{key}",
+                 f"between 0 (none) and {MAX_BREAK_S:g} s (a day)", value)
     _require(op.bouts_per_day >= 1, "protocol.optimisation.bouts_per_day", "≥ 1",
              op.bouts_per_day)
     _require(v.rounds >= 0, "protocol.validation.rounds", "≥ 0", v.rounds)
     _require(len(set(v.conditions)) == len(v.conditions), "protocol.validation.conditions",
              "each condition at most once", [str(x) for x in v.conditions])
+    rate = app.device.rate_hz
+    if Phase.familiarisation in pr.sequence and f.days:  # scored too, from its first sample
+        _check_trial_length("familiarisation.duration_s", f.duration_s, 0.0, rate,
+                            "; to walk none, protocol.familiarisation.days=[]")
     for key, trial_s, discard_s in (("optimisation", op.trial_s, op.discard_s),
                                     ("validation", v.trial_s, v.discard_s),
                                     ("final", fin.trial_s, fin.discard_s)):
-        _require(_finite(trial_s) and trial_s > 0, f"protocol.{key}.trial_s", "> 0 s", trial_s)
-        _require(_finite(discard_s) and 0 <= discard_s < trial_s, f"protocol.{key}.discard_s",
-                 f"in [0, trial_s={trial_s}) s", discard_s)
+        _check_trial_length(f"{key}.trial_s", trial_s, discard_s, rate)
     needs_optimum = {Condition.best, Condition.last_mean} & set(v.conditions) | (
         {fin.condition} & {Condition.best, Condition.last_mean})
     if needs_optimum and Phase.optimisation not in pr.sequence:

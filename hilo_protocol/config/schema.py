@@ -122,6 +122,9 @@ class ReferencePathConfig:
     hip_column: str = "hip"
     knee_column: str = "knee"
     points: int = 1000
+    # csv: the largest gap (degrees, either joint) between the last and the first row that
+    # is bridged; a file whose cycle does not close within it is refused.
+    max_closing_gap_deg: float = 10.0
     offset_deg: JointValues = field(default_factory=JointValues)
     scale: JointValues = field(default_factory=lambda: JointValues(1.0, 1.0))
 
