@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from tests.conftest import CLI
@@ -90,3 +92,79 @@ def test_a_schema_key_the_chosen_file_does_not_list_can_be_set(cli: CLI) -> None
     run = cli.run("+participant=S1", "protocol=quick", "optimizer=paper",
                   "optimizer.surrogate_after=2", "mode=plan")
     assert run.returncode == 0, run.stderr
+
+
+def assert_refused_in_one_line(cli: CLI, run, *needles: str) -> None:
+    """Exit 2, exactly one line on stderr naming the cause, no traceback, nothing written."""
+    assert_user_error(run, *needles)
+    assert run.returncode == 2, run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1, run.stderr
+    assert run.stderr.startswith("hilo-protocol: error: "), run.stderr
+    assert not cli.data.exists()
+
+
+@pytest.mark.parametrize(("override", "needle"), [
+    ("controller.critical_damping=inf", "controller.critical_damping must be a finite number, "
+                                        "got inf"),
+    ("controller.torque_limit_nm=inf", "controller.torque_limit_nm must be a finite number"),
+    ("device.limits.max_torque_nm=inf", "device.limits.max_torque_nm must be a finite number"),
+    ("device.limits.max_stiffness=-inf", "device.limits.max_stiffness must be a finite number"),
+    ("cost.w_effort=nan", "cost.w_effort must be a finite number, got nan"),
+    ("optimizer.mean0=[200,nan]", "optimizer.mean0[1] must be a finite number"),
+    ("path.fourier.hip.a0=inf", "path.fourier.hip.a0 must be a finite number"),
+    ("device.options.block_s=inf", "device.options.block_s must be a finite number"),
+    ("protocol.optimisation.trial_s=1e12", "protocol.optimisation.trial_s must be > 0 s and "
+                                           "≤ 3600 s"),
+    ("protocol.optimisation.trial_s=0.004 protocol.optimisation.discard_s=0",
+     "protocol.optimisation.trial_s must be ≥ 0.02 s: the cost needs at least 2 samples"),
+    ("protocol.validation.trial_s=15.01", "protocol.validation.trial_s must be ≥ 15.02 s"),
+    ("protocol.final.trial_s=7200", "protocol.final.trial_s must be > 0 s and ≤ 3600 s"),
+    ("protocol.familiarisation.duration_s=0", "protocol.familiarisation.duration_s"),
+    ("protocol.optimisation.break_s=1e6", "protocol.optimisation.break_s must be between 0 "
+                                          "(none) and 86400 s"),
+    ("protocol.validation.break_between_rounds_s=inf",
+     "protocol.validation.break_between_rounds_s must be a finite number"),
+    ("path.max_closing_gap_deg=-1", "path.max_closing_gap_deg must be ≥ 0"),
+])
+def test_non_finite_and_out_of_bounds_numbers_are_one_line(cli: CLI, override: str,
+                                                           needle: str) -> None:
+    run = cli.run("+participant=S1", *override.split())
+    assert_refused_in_one_line(cli, run, needle)
+
+
+def test_a_path_csv_that_does_not_close_is_refused(cli: CLI) -> None:
+    csv = cli.cwd / "open.csv"  # a straight line: 40° (hip) and 60° (knee) end to end
+    csv.write_text("hip,knee\n" + "".join(f"{i * 40 / 49:.3f},{i * 60 / 49:.3f}\n"
+                                          for i in range(50)))
+    run = cli.run("+participant=S1", "path=csv", f"path.csv_file={csv}")
+    assert_refused_in_one_line(cli, run, str(csv), "does not close",
+                               "40.0° (hip) and 60.0° (knee)", "path.max_closing_gap_deg=10°")
+    run = cli.run("+participant=S1", "path=csv", f"path.csv_file={csv}", "mode=plan")
+    assert_refused_in_one_line(cli, run, str(csv), "does not close")
+    run = cli.run("+participant=S1", "path=csv", f"path.csv_file={csv}", "mode=plan",
+                  "path.max_closing_gap_deg=60")
+    assert run.returncode == 0, run.stderr  # the lab may allow it
+
+
+@pytest.mark.parametrize("overrides", [
+    (), ("protocol=quick",), ("device=exo_h3",), ("optimizer=surrogate",),
+    ("path=csv", "path.csv_file={fixtures}/normative_cycle.csv"),
+])
+def test_the_shipped_configs_still_pass(cli: CLI, overrides: tuple[str, ...]) -> None:
+    fixtures = Path(__file__).parent / "fixtures"
+    run = cli.run("+participant=S1", "mode=plan",
+                  *(o.format(fixtures=fixtures) for o in overrides))
+    assert run.returncode == 0, run.stderr
+    assert "Traceback" not in run.stderr
+
+
+def test_the_shortest_trial_runs_and_is_scored(cli: CLI) -> None:
+    # the minimum validation allows (2 kept samples) runs a whole bout to the end
+    run = cli.run("+participant=S1", "protocol=quick", "protocol.days=1",
+                  "protocol.sequence=[optimisation]", "protocol.optimisation.bouts_per_day=1",
+                  "protocol.optimisation.trial_s=5.02", "protocol.optimisation.discard_s=5",
+                  "protocol.validation.conditions=[baseline]", "record=false",
+                  "console=plain")
+    assert run.returncode == 0, run.stderr
+    rows = (cli.participant("S1", "quick") / "trials.csv").read_text().splitlines()
+    assert len(rows) == 1 + 7  # header and one bout of λ = 7 trials
