@@ -78,13 +78,6 @@ class ReferencePath:
         return self.points[self.closest_index(q)]
 
 
-#: The largest gap (degrees, per joint) between a CSV path's last and first row that is
-#: bridged; beyond it the file is refused (``path.max_closing_gap_deg``). A recorded cycle
-#: from heel strike to heel strike closes to within stride-to-stride variability (≤ 3.1°
-#: in the simulated participants S1–S6), the normative path to ≤ 1° at 20 rows or more.
-MAX_CLOSING_GAP_DEG = 10.0
-
-
 def path_from_fourier(coefficients: dict[str, dict[str, object]], points: int) -> ReferencePath:
     """Sample a Fourier description (degrees) at ``points`` phases into a path in radians."""
     phase = np.arange(points) / points
@@ -109,6 +102,14 @@ def path_from_samples(hip_deg: np.ndarray, knee_deg: np.ndarray, points: int) ->
     hip_r = np.interp(dst, src, np.append(hip, hip[0]))
     knee_r = np.interp(dst, src, np.append(knee, knee[0]))
     return ReferencePath(np.radians(np.column_stack([hip_r, knee_r])))
+
+
+#: The largest gap (degrees, per joint) between a CSV path's last and first row that is
+#: bridged; beyond it the file is refused (``path.max_closing_gap_deg``). A recorded cycle
+#: from heel strike to heel strike closes to within stride-to-stride variability (≤ 3.1°
+#: in the simulated participants S1–S6), the normative path to ≈ 1° at 20 rows or more
+#: (docs/config.md).
+MAX_CLOSING_GAP_DEG = 10.0
 
 
 def closing_gap_deg(hip_deg: np.ndarray, knee_deg: np.ndarray) -> tuple[float, float]:

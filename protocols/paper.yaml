@@ -1,5 +1,7 @@
 # The paper's two-day HILO protocol (Christou et al.). Every number is editable.
 # Choices where the paper is silent are marked "(ours)".
+# Bounds (docs/config.md): a trial (and the familiarisation walk) is at most 3600 s and
+# keeps at least 2 samples after discard_s at device.rate_hz; a break is 0 to 86400 s.
 name: hilo-gait-training
 days: 2
 # The parts of every day, in order.

@@ -1,4 +1,5 @@
 # A short rehearsal of the paper's protocol: same structure, shorter trials and bouts.
+# Bounds as in paper.yaml: trials ≤ 3600 s with ≥ 2 samples after discard_s, breaks ≤ 86400 s.
 name: quick
 days: 2
 sequence: [familiarisation, optimisation, validation, final]

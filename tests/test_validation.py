@@ -313,7 +313,8 @@ def test_a_cycle_from_heel_strike_to_heel_strike_closes(tmp_path: Path) -> None:
 
 
 def test_a_recorded_cycle_with_stride_variability_closes(tmp_path: Path) -> None:
-    # the next heel strike 3° away on each joint: the largest gap of 283 simulated strides
+    # the next heel strike 3° away on each joint: about the largest gap of 286 simulated
+    # strides (S1–S6, 60 s each; 3.04° at most)
     d = normative_rows(101)
     d[-1] = d[0] + 3.0
     load_path_csv(write_csv(tmp_path / "r.csv", d[:, 0], d[:, 1]), 1000)

@@ -2,7 +2,7 @@
 
 :func:`validate` turns Hydra's composed ``DictConfig`` into a plain :class:`AppConfig`,
 raising :class:`UserError` with the full key and what was expected for a wrong type, an
-unknown key, a missing value or an out-of-range number.
+unknown key, a missing value, a number that is not finite or is out of its range.
 """
 
 from __future__ import annotations
