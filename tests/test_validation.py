@@ -24,6 +24,7 @@ from hilo_protocol.config.load import (
     MAX_BREAK_S,
     MAX_TRIAL_S,
     check_ranges,
+    first_kept_sample,
     kept_sample_count,
     numeric_leaves,
     register_shipped_groups,
@@ -194,6 +195,16 @@ def test_kept_sample_count_is_what_the_trial_keeps(trial_s: float, share: float,
     discard_s = trial_s * share
     assert kept_sample_count(trial_s, discard_s, rate_hz) == driver_kept_count(
         trial_s, discard_s, rate_hz)
+
+
+@settings(max_examples=200, deadline=None)
+@given(discard_s=st.floats(0.0, 100.0),
+       rate_hz=st.sampled_from([10.0, 50.0, 100.0, 200.0, 333.0, 1000.0, 2000.0]))
+def test_the_shortest_trial_named_keeps_two_samples_and_no_shorter_does(
+        discard_s: float, rate_hz: float) -> None:
+    shortest = (first_kept_sample(discard_s, rate_hz) + 2) / rate_hz
+    assert driver_kept_count(shortest, discard_s, rate_hz) == 2
+    assert driver_kept_count(shortest - 1 / rate_hz, discard_s, rate_hz) < 2
 
 
 @pytest.mark.parametrize(("trial_s", "discard_s"), [(15.0, 15.0 - 1e-3), (1.0, 0.5), (60, 15)])

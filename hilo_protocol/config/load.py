@@ -145,12 +145,11 @@ def _check_trial_length(key: str, trial_s: float, discard_s: float, rate_hz: flo
              f"> 0 s and ≤ {MAX_TRIAL_S:g} s (one hour{hint})", trial_s)
     _require(0 <= discard_s < trial_s, f"protocol.{key.replace('trial_s', 'discard_s')}",
              f"in [0, trial_s={trial_s:g}) s", discard_s)
-    if kept_sample_count(trial_s, discard_s, rate_hz) < MIN_KEPT_SAMPLES:
-        after = f" after discarding {discard_s:g} s" if discard_s else ""
-        _require(False, f"protocol.{key}",
-                 f"≥ {(first_kept_sample(discard_s, rate_hz) + MIN_KEPT_SAMPLES) / rate_hz:g}"
-                 f" s: the cost needs at least "
-                 f"{MIN_KEPT_SAMPLES} samples at device.rate_hz={rate_hz:g}{after}", trial_s)
+    shortest = (first_kept_sample(discard_s, rate_hz) + MIN_KEPT_SAMPLES) / rate_hz
+    after = f" after discarding {discard_s:g} s" if discard_s else ""
+    _require(kept_sample_count(trial_s, discard_s, rate_hz) >= MIN_KEPT_SAMPLES,
+             f"protocol.{key}", f"≥ {shortest:g} s: the cost needs at least "
+             f"{MIN_KEPT_SAMPLES} samples at device.rate_hz={rate_hz:g}{after}", trial_s)
 
 
 def check_ranges(app: AppConfig) -> None:
