@@ -27,8 +27,9 @@ from hilo_protocol.drivers import create_driver, driver_class
 from hilo_protocol.drivers.base import DeviceContext, DeviceLimits
 from hilo_protocol.engine.drift import diff_settings, optimisation_settings
 from hilo_protocol.engine.engine import Engine, EngineParts, Observer
+from hilo_protocol.engine.identity import check_journal_owner
 from hilo_protocol.engine.operator import AutoOperator, Operator
-from hilo_protocol.engine.optimizer_state import restore_optimizer, save_snapshot
+from hilo_protocol.engine.optimizer_state import SnapshotOwner, restore_optimizer, save_snapshot
 from hilo_protocol.engine.plan import DayPlan, compile_day
 from hilo_protocol.engine.progress import Progress, progress_from_events
 from hilo_protocol.engine.trials_table import write_trials_csv
@@ -81,7 +82,9 @@ def prepare(app: AppConfig) -> Prepared:
         dict(app.device.options), DeviceLimits.from_config(app.device.limits), app.realtime,
         app.device.rate_hz)
     folder = ParticipantFolder.of(app.data_dir, app.protocol.name, app.participant.id)
-    progress = progress_from_events(read_journal(folder.journal).events)
+    events = read_journal(folder.journal).events
+    check_journal_owner(events, app.participant.id, app.protocol.name, folder.journal)
+    progress = progress_from_events(events)
     plan = compile_day(app.protocol, app.participant.id, app.day, app.optimizer.popsize)
     for earlier in range(1, app.day):
         if earlier not in progress.days_completed:
@@ -211,9 +214,11 @@ def _run_locked(prep: Prepared, journal: Journal, observers: list[Observer],
     app = prep.app
     progress = progress_from_events(journal.events)
     clock: Clock = WallClock() if app.realtime else SimulatedClock()
-    opt_seed = derive_seed("optimizer", app.protocol.name, app.participant.id)
-    optimizer = restore_optimizer(optimizer_settings(app), opt_seed,
-                                  prep.folder.optimizer_state, progress)
+    owner = SnapshotOwner(app.participant.id, app.protocol.name,
+                          derive_seed("optimizer", app.protocol.name, app.participant.id))
+    restored = restore_optimizer(optimizer_settings(app), owner, prep.folder.optimizer_state,
+                                 journal.events)
+    optimizer = restored.optimizer
     driver = _make_driver(app, prep.path, clock)
     session_number = progress.sessions + 1
     recorder = None
@@ -226,7 +231,8 @@ def _run_locked(prep: Prepared, journal: Journal, observers: list[Observer],
     parts = EngineParts(
         app=app, plan=prep.plan, weights=build_cost_weights(app), journal=journal,
         optimizer=optimizer, driver=driver,
-        save_optimizer=lambda o: save_snapshot(prep.folder.optimizer_state, o),
+        save_optimizer=lambda o: save_snapshot(prep.folder.optimizer_state, o, owner,
+                                               journal.events),
         after_trial=lambda events: write_trials_csv(prep.folder.trials_csv, events),
         observers=observers, operator=operator, clock=clock)
     engine = Engine(parts)
@@ -236,6 +242,8 @@ def _run_locked(prep: Prepared, journal: Journal, observers: list[Observer],
                     pid=os.getpid(), host=socket.gethostname(), version=__version__,
                     config_file=config_file, settings=prep.settings,
                     stale_lock=lock.previous_holder, message=describe_resume(prep))
+        if restored.rejected is not None:
+            engine.emit("optimizer_state_rejected", reason=restored.rejected)
         if prep.drift:
             engine.emit("config_change_accepted", changes=prep.drift)
         if app.day not in progress.plans:

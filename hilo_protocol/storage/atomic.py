@@ -1,10 +1,15 @@
-"""Durable file writes: fsync'd, and atomic by rename."""
+"""Durable file writes: fsync'd, and atomic by rename.
+
+Files written here get the same permissions as the journal (which is opened with
+``open(..., "ab")``): ``0666 & ~umask``, so a lab's analysis account reads ``trials.csv``
+and ``optimizer.state`` exactly when it reads ``journal.jsonl``.
+"""
 
 from __future__ import annotations
 
 import os
+import secrets
 import signal
-import tempfile
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -64,8 +69,27 @@ def atomic_write(path: Path, data: bytes) -> None:
         _atomic_write(Path(path), data)
 
 
+#: Mode asked for when creating a file; the kernel takes the umask off, as for the journal.
+FILE_MODE = 0o666
+
+
+def _create_temporary(path: Path) -> tuple[int, Path]:
+    """A new, empty temporary file beside ``path`` (mode ``FILE_MODE & ~umask``).
+
+    Unlike :func:`tempfile.mkstemp` (always 0600) the umask decides, and reading the
+    umask is not needed (``os.umask`` can only be read by setting it, process-wide).
+    """
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+    while True:
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+        try:
+            return os.open(tmp, flags, FILE_MODE), tmp
+        except FileExistsError:  # pragma: no cover - 48 random bits
+            continue
+
+
 def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _create_temporary(path)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
