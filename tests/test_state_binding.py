@@ -322,5 +322,51 @@ def test_a_sessions_files_are_as_readable_as_its_journal(cli: CLI, mask: int) ->
     assert run.returncode == -signal.SIGKILL, run.stderr[-3000:]
     folder = cli.participant("S1", "quick")
     files = [folder / "journal.jsonl", folder / "trials.csv", folder / "optimizer.state",
-             *(folder / "sessions").iterdir()]
+             *(folder / "sessions").iterdir(), *(folder / "recordings").iterdir()]
+    assert len(files) == 5
     assert {f.name: _mode(f) for f in files} == {f.name: 0o666 & ~mask for f in files}
+
+
+# -- every optimiser: what the engine wrote is used ------------------------------------------
+def _journaled_study(name: str, generations: int, pending: bool
+                     ) -> tuple[list[Event], bytes]:
+    """Events as the engine journals them for ``generations`` bouts, and the snapshot the
+    engine would have written after the last of them."""
+    from hilo_protocol.optimizer import make_optimizer
+
+    opt = make_optimizer(OptimizerSettings(name=name), OWNER.seed)
+    events: list[Event] = []
+    for g in range(1, generations + 1 + int(pending)):
+        candidates = opt.ask()
+        events.append({"event": "generation_asked", "generation": g, "candidates": [
+            {"index": c.index, "sampled": list(c.sampled), "applied": list(c.applied)}
+            for c in candidates]})
+        if g > generations:
+            break
+        costs = [float(sum((k - 150.0) ** 2 for k in c.applied)) / 1e4 for c in candidates]
+        events += [{"event": "trial_completed", "step": f"g{g}/t{c.index}", "generation": g,
+                    "candidate": c.index, "cost": {"total": cost}}
+                   for c, cost in zip(candidates, costs, strict=True)]
+        opt.tell(costs)
+        events.append({"event": "generation_told", "generation": g, "costs": costs,
+                       "mean": [float(x) for x in opt.mean], "sigma": float(opt.sigma)})
+    events = json.loads(json.dumps(events))  # as read back from the journal
+    return events, bind_snapshot(opt.save(), OWNER, opt.generation, opt.pending, events)
+
+
+@pytest.mark.parametrize("pending", [False, True], ids=["told", "pending"])
+@pytest.mark.parametrize("name", ["cmaes", "cmaes_noise", "tpe", "surrogate"])
+def test_every_optimisers_own_snapshot_is_used(tmp_path: Path, name: str, pending: bool,
+                                               caplog: pytest.LogCaptureFixture) -> None:
+    events, snapshot = _journaled_study(name, 3, pending)
+    path = tmp_path / "optimizer.state"
+    for data in (snapshot, legacy(snapshot)):
+        path.write_bytes(data)
+        restored = restore_optimizer(OptimizerSettings(name=name), OWNER, path, events)
+        assert restored.rejected is None, restored.rejected
+        assert (restored.optimizer.generation, restored.optimizer.pending) == (3, pending)
+    assert not caplog.records
+    other = SnapshotOwner("S2", "quick", derive_seed("optimizer", "quick", "S2"))
+    path.write_bytes(bind_snapshot(legacy(snapshot), other, 3, pending, events))
+    assert "participant S2" in (restore_optimizer(OptimizerSettings(name=name), OWNER, path,
+                                                  events).rejected or "")
