@@ -219,8 +219,8 @@ DAY_TWO: dict[str, tuple[Callable[[DayOne], bytes], str | None]] = {
                                        "binding says 2"),
     "damaged digest": (lambda d: damaged_digest(d.state("S1")), "digest"),
 }
-#: Covered in process above; as real processes only in the longer run.
-_SLOW = ("stale, generation count edited", "damaged digest")
+#: Covered in process above; as a real process only in the longer run.
+_SLOW = ("damaged digest",)
 
 
 @pytest.mark.parametrize("case", [
