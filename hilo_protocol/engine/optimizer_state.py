@@ -201,10 +201,11 @@ def _load_snapshot(path: Path, owner: SnapshotOwner, events: Sequence[Event],
     try:
         binding, state = unbind_snapshot(path.read_bytes())
         opt = Optimizer.load(state)
+        reason = (None if binding is None
+                  else _binding_mismatch(binding, state, opt, owner, events))
+        reason = reason or _journal_mismatch(opt, progress, events)
     except Exception as exc:  # a damaged snapshot is never fatal: the journal rebuilds it
         return None, f"it is unreadable ({exc})"
-    reason = None if binding is None else _binding_mismatch(binding, state, opt, owner, events)
-    reason = reason or _journal_mismatch(opt, progress, events)
     return (None, reason) if reason else (opt, None)
 
 
