@@ -1,4 +1,5 @@
-"""Building CAN driver contexts from the shipped profile, each test on a bus of its own."""
+"""Building CAN driver contexts from the shipped profile, each test on a bus of its own;
+and a bus monitor decoding every frame with cantools from the shipped DBC."""
 
 from __future__ import annotations
 
@@ -6,8 +7,13 @@ import copy
 import itertools
 import math
 import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
+import can
+import cantools
 import numpy as np
 from omegaconf import OmegaConf
 
@@ -69,3 +75,81 @@ def command(duration_s: float = 1.0, k: float = 200.0, assisted: bool = True, se
     """A trial command with stiffness ``k`` on the trained (left) leg, 50 on the other."""
     stiffness = np.array([[k, k], [50.0, 50.0]])
     return TrialCommand(step_id, duration_s, stiffness, assisted, seed)
+
+
+# -- the bus as a logger sees it, decoded independently of the driver ---------------------
+#: The shipped DBC, read with cantools here rather than through the driver's Layout.
+DBC = cantools.database.load_file(str(devices_dir() / "exo_h3.dbc"))
+#: Messages with one frame per joint: the message's id + joint id 1..4.
+PER_JOINT_MESSAGES = ("JointState", "TorqueCommand")
+
+
+@dataclass(frozen=True)
+class Seen:
+    """One frame on the bus: its place in the order seen, message, joint and signals."""
+
+    index: int
+    message: str  # the DBC message name: "TorqueCommand", "Control", "JointState", ...
+    joint: int | None  # 0..3 (left hip, left knee, right hip, right knee) for per-joint ones
+    signals: dict[str, float]
+
+    @property
+    def is_safe_state(self) -> bool:
+        """A frame of the safe state: TorqueCommand(Torque=0, Enable=0), Control(Enable=0)."""
+        if self.message == "TorqueCommand":
+            return self.signals["Torque"] == 0 and self.signals["Enable"] == 0
+        if self.message == "Control":
+            return self.signals["Enable"] == 0
+        return False
+
+    @property
+    def is_command(self) -> bool:
+        """A frame that tells the device what torque to apply, or to enable or disable."""
+        return self.message in ("TorqueCommand", "Control", "Sync")
+
+
+class BusMonitor:
+    """A listener on a virtual channel decoding every frame with cantools (default ids)."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.seen: list[Seen] = []
+        self._routes: dict[int, tuple[Any, int | None]] = {}
+        for message in DBC.messages:
+            if message.name in PER_JOINT_MESSAGES:
+                for joint in range(4):
+                    self._routes[message.frame_id + joint + 1] = (message, joint)
+            else:
+                self._routes[message.frame_id] = (message, None)
+
+    def poll(self) -> list[Seen]:
+        """Every frame seen so far (the new ones decoded now), in order."""
+        while (msg := self.bus.recv(0.0)) is not None:
+            self._decode(msg)
+        return list(self.seen)
+
+    def wait_for(self, found: Callable[[Seen], bool], timeout: float = 10.0) -> Seen:
+        """The first frame from now on for which ``found`` is true (a hang guard, not a
+        deadline: AssertionError after ``timeout`` seconds)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            msg = self.bus.recv(0.05)
+            seen = None if msg is None else self._decode(msg)
+            if seen is not None and found(seen):
+                return seen
+        raise AssertionError("the expected frame never came")
+
+    def _decode(self, msg: can.Message) -> Seen | None:
+        route = self._routes.get(msg.arbitration_id)
+        if route is None or msg.is_error_frame:
+            return None
+        message, joint = route
+        signals = message.decode(bytes(msg.data), decode_choices=False, scaling=True)
+        seen = Seen(len(self.seen), message.name, joint,
+                    {k: float(v) for k, v in signals.items()})
+        self.seen.append(seen)
+        return seen
+
+    def close(self) -> None:
+        """Leave the channel."""
+        self.bus.shutdown()

@@ -353,6 +353,7 @@ class DeviceDriver(ABC):
             self.watchdog = Watchdog(WatchdogSettings(limits.state_timeout_s,
                                                       limits.loop_timeout_s),
                                      self.safety.trip)
+            self.safety.add_arm_listener(self.watchdog.rearm)  # every re-arm restores it
             self.watchdog.start()
         return self.watchdog
 

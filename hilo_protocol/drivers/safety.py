@@ -13,6 +13,11 @@ States (:class:`SafetyState`):
   a bus error). Every command becomes zero torque; pending commands are discarded; only
   an explicit :meth:`SafetyEnvelope.arm` clears it.
 
+Re-arming restores every guard: the envelope tells its arm listeners
+(:meth:`SafetyEnvelope.add_arm_listener`), and the :class:`Watchdog` is one — its own
+latch, which keeps it from tripping again and again over one stall, is cleared too, so
+the next stall after a re-arm is caught like the first.
+
 :class:`Watchdog` is a thread that sees what a driver's loop cannot report itself: joint
 states that stopped coming and a host loop that stalled or died.
 """
@@ -106,6 +111,7 @@ class SafetyEnvelope:
         self._fault: Fault | None = None
         self._history: list[Fault] = []
         self._listeners: list[FaultListener] = []
+        self._arm_listeners: list[Callable[[], None]] = []
         self._ramp_elapsed = math.inf if limits.ramp_s <= 0 else 0.0
         self.counters = EnvelopeCounters()
 
@@ -137,14 +143,25 @@ class SafetyEnvelope:
         with self._lock:
             self._listeners.append(listener)
 
+    def add_arm_listener(self, listener: Callable[[], None]) -> None:
+        """Call ``listener()`` after every :meth:`arm` (guards that latch on their own)."""
+        with self._lock:
+            self._arm_listeners.append(listener)
+
     def arm(self) -> None:
-        """Clear the latch (the operator's explicit re-arm); torque ramps up again."""
+        """Clear the latch (the operator's explicit re-arm); torque ramps up again.
+
+        Every arm listener (the watchdog) is re-armed too, before this returns.
+        """
         with self._lock:
             if self._fault is not None:
                 log.warning("re-armed after %s", self._fault)
             self._state = SafetyState.armed
             self._fault = None
             self._ramp_elapsed = 0.0 if self.limits.ramp_s > 0 else math.inf
+            listeners = list(self._arm_listeners)
+        for listener in listeners:
+            listener()
 
     def trip(self, fault: Fault) -> bool:
         """Latch ``fault`` (the first one wins); True if this call latched it."""
@@ -276,6 +293,9 @@ class Watchdog:
     loop's thread (its end is a crash) and :meth:`expect_joint_states` turns the state
     timeout on for a trial. Timeouts are checked every ``period_s``, so a fault is latched
     at most ``timeout + period_s`` after the last sign of life.
+
+    After tripping, the watchdog stays quiet (one fault per stall, not one per check) until
+    :meth:`rearm` — which the envelope calls on every re-arm — or :meth:`supervise`.
     """
 
     def __init__(self, settings: WatchdogSettings, trip: Callable[[Fault], object]) -> None:
@@ -307,6 +327,15 @@ class Watchdog:
         with self._lock:
             self._loop_thread = loop_thread
             self._last_loop = time.monotonic()
+            self.tripped = None
+
+    def rearm(self) -> None:
+        """Watch again after a re-arm: the next stall, crash or silence trips again.
+
+        The timestamps stay: a loop still stuck (or dead) at the re-arm trips at the next
+        check, since re-arming does not make it alive.
+        """
+        with self._lock:
             self.tripped = None
 
     def expect_joint_states(self, expect: bool) -> None:

@@ -44,6 +44,9 @@ log = logging.getLogger(__name__)
 
 #: Longest a send may block (interfaces that support a send timeout).
 SEND_TIMEOUT_S = 0.01
+#: Longest the safe state waits for a frame already inside the interface's send to leave,
+#: so that it goes out before the safe state's frames (after that it sends regardless).
+SAFE_STATE_WAIT_S = 0.05
 #: Device rates the host loop supports.
 RATE_RANGE_HZ = (10.0, 2000.0)
 
@@ -75,7 +78,11 @@ class CanExoskeleton(DeviceDriver):
         self.layout = Layout(self.options, context.limits)
         self.lockstep = self.options.lockstep(context.realtime)
         self.projector = PathProjector(context.reference_path)
-        self._send_lock = threading.RLock()
+        #: Held for one frame at a time: a live frame's check and send, or the safe state.
+        self._wire_lock = threading.RLock()
+        #: Set by every safe state: no live frame goes out (checked per frame, under the
+        #: wire lock) until the next trial starts armed, i.e. after an explicit re-arm.
+        self._safe_latched = False
         self.bus = self._open_bus()
         self._firmware_bus: can.BusABC | None = None
         self.firmware: SimulatedFirmware | None = None
@@ -137,36 +144,63 @@ class CanExoskeleton(DeviceDriver):
                             "(device.options.connect_timeout_s sets the wait)")
 
     # -- sending --------------------------------------------------------------------------
-    def send_frame(self, msg: can.Message | None) -> bool:
-        """Send one frame (None: the profile has no such message); False if it failed."""
+    # A *live* frame lets the device apply torque: a torque command of a trial, Sync, and
+    # Control(Enable=1). Each is checked on its own, just before it goes on the wire and
+    # under the wire lock, against the safe-state latch, the envelope and the trial it
+    # belongs to — so once a safe state has begun no live frame reaches the bus, even from
+    # a sender that stalled in the middle of a tick's commands (docs/can.md §4). Heartbeats,
+    # the emergency stop and the re-arm's Control(Enable=0, ClearFault=1) are not live.
+    def send_frame(self, msg: can.Message | None, live: bool = False,
+                   run: TrialRun | None = None) -> bool:
+        """Send one frame (None: the profile has no such message); False if it failed or,
+        for a ``live`` frame, was held back by the safe state."""
         if msg is None:
             return True
-        with self._send_lock:
-            return self._send(msg)
+        return self._send(msg, live, run)
 
     def send_commands(self, frames: list[can.Message], run: TrialRun) -> bool:
-        """Send a tick's torque commands, unless the trial ended or a fault latched."""
-        with self._send_lock:
-            if self.loop.run is not run or self.safety.state != SafetyState.armed:
-                return False
-            return all(self._send(f) for f in frames)
+        """Send a tick's torque commands, each only while ``run`` is the trial and nothing
+        latched the safe state; False as soon as one is held back or fails."""
+        return all(self._send(f, True, run) for f in frames)
 
-    def send_control(self, enable: bool, clear_fault: bool = False) -> bool:
-        """Enable or disable the device (Control frame)."""
+    def send_sync(self, counter: int, run: TrialRun) -> bool:
+        """Lock-step: step the device past the joint states with ``counter`` (live)."""
+        return self.send_frame(self.layout.frame("sync", counter=counter), True, run)
+
+    def send_control(self, enable: bool, clear_fault: bool = False,
+                     run: TrialRun | None = None) -> bool:
+        """Enable (live) or disable the device (Control frame)."""
         return self.send_frame(self.layout.frame("control", enable=float(enable),
-                                                 clear_fault=float(clear_fault)))
+                                                 clear_fault=float(clear_fault)),
+                               live=enable, run=run)
 
-    def _send(self, msg: can.Message) -> bool:
-        try:
-            self.bus.send(msg, timeout=SEND_TIMEOUT_S)
+    def _may_command(self, run: TrialRun | None) -> bool:
+        """Whether a live frame may go now (call under the wire lock)."""
+        return (not self._safe_latched and self.safety.state == SafetyState.armed
+                and (run is None or self.loop.run is run))
+
+    def _send(self, msg: can.Message, live: bool = False, run: TrialRun | None = None) -> bool:
+        with self._wire_lock:
+            if live and not self._may_command(run):
+                return False
+            try:
+                self.bus.send(msg, timeout=SEND_TIMEOUT_S)
+                return True
+            except can.CanError as exc:
+                if self.safety.state == SafetyState.armed:
+                    self.safety.trip(Fault(FaultKind.bus_error, f"sending frame "
+                                           f"{msg.arbitration_id:#x} failed: {exc}"))
+                else:
+                    log.warning("sending frame %#x failed: %s", msg.arbitration_id, exc)
+                return False
+
+    def _lift_safe_state(self) -> bool:
+        """A trial starts: live frames may go again, if the envelope is armed."""
+        with self._wire_lock:
+            if self.safety.state != SafetyState.armed:
+                return False
+            self._safe_latched = False
             return True
-        except can.CanError as exc:
-            if self.safety.state == SafetyState.armed:
-                self.safety.trip(Fault(FaultKind.bus_error,
-                                       f"sending frame {msg.arbitration_id:#x} failed: {exc}"))
-            else:
-                log.warning("sending frame %#x failed: %s", msg.arbitration_id, exc)
-            return False
 
     # -- the transport hooks ------------------------------------------------------------
     def _run_trial(self, command: TrialCommand, on_block: BlockCallback | None) -> TrialResult:
@@ -187,6 +221,7 @@ class CanExoskeleton(DeviceDriver):
         assert watchdog is not None
         watchdog.expect_joint_states(n > 0)
         if n > 0:
+            self._lift_safe_state()
             self.loop.begin(run)
         try:
             self._stream(run, block_n, on_block)
@@ -225,22 +260,30 @@ class CanExoskeleton(DeviceDriver):
             self.firmware.wait_idle(1.0)
 
     def _safe_state(self) -> None:
-        """Zero torque (Enable=0) on every joint, then disable; from any thread."""
-        acquired = self._send_lock.acquire(timeout=0.05)  # never wait on a stuck sender
+        """Zero torque (Enable=0) on every joint, then disable; from any thread.
+
+        The latch is set first, so no live frame follows (each is checked under the wire
+        lock); a frame already inside the interface's send gets ``SAFE_STATE_WAIT_S`` to
+        leave first. The torque frames carry the last joint-state counter heard.
+        """
+        self._safe_latched = True
+        acquired = self._wire_lock.acquire(timeout=SAFE_STATE_WAIT_S)
         try:
+            self._safe_latched = True  # again: a trial's start may have lifted it meanwhile
+            if not acquired:
+                log.error("safe state: a send has been stuck in the interface for %g s; "
+                          "sending the safe state regardless", SAFE_STATE_WAIT_S)
             if self.safety.state == SafetyState.faulted:
                 with contextlib.suppress(can.CanError, NotImplementedError, AttributeError):
                     self.bus.flush_tx_buffer()  # pending commands are discarded
-            frames = self.layout.torque_frames(np.zeros((2, 2)), None, enable=False)
-            control = self.layout.frame("control", enable=0.0, clear_fault=0.0)
-            for msg in [*frames, *([control] if control is not None else [])]:
+            for msg in self.layout.safe_state_frames(self.loop.device_counter):
                 try:
                     self.bus.send(msg, timeout=SEND_TIMEOUT_S)
                 except can.CanError as exc:
                     log.error("safe state: sending %#x failed: %s", msg.arbitration_id, exc)
         finally:
             if acquired:
-                self._send_lock.release()
+                self._wire_lock.release()
 
     def _fault_latched(self, fault: Fault) -> None:
         run = self.loop.run

@@ -3,7 +3,10 @@
 It answers like a device of the generic layout (docs/can.md): joint-state frames every
 period (real time) or on each ``Sync`` (lock-step), its heartbeat, latched faults with a
 ``Fault`` frame, its own command timeout and host-heartbeat timeout, and the emergency
-stop. The human inside is :class:`~hilo_protocol.drivers.can.plant.VirtualLegs`, driven
+stop. It keeps the device's side of the safe-state contract (docs/can.md §4): every frame
+received is handled before the next period, and a zero-torque command (``Enable`` = 0 or
+``Torque`` = 0) is applied whatever its ``Counter`` — only commands asking for torque are
+refused as stale. The human inside is :class:`~hilo_protocol.drivers.can.plant.VirtualLegs`, driven
 by the torque the host sent.
 
 For rehearsing failures it injects faults (:class:`FirmwareFaults`): frames it sends
@@ -24,7 +27,7 @@ from typing import Any
 import can
 import numpy as np
 
-from hilo_protocol.drivers.can.layout import DEVICE_STATES, Layout
+from hilo_protocol.drivers.can.layout import DEVICE_STATES, Layout, is_safe_state_command
 from hilo_protocol.drivers.can.options import FirmwareFaults, FirmwareOptions
 from hilo_protocol.drivers.can.plant import VirtualLegs
 from hilo_protocol.reference_path import ReferencePath
@@ -77,7 +80,8 @@ class SimulatedFirmware:
         self.legs: VirtualLegs | None = None
         self._seed: int | None = None
         self._walks = 0
-        self.stats = dict.fromkeys(("commands", "stale_commands", "over_limit", "sent",
+        self.stats = dict.fromkeys(("commands", "safe_state_commands", "stale_commands",
+                                    "over_limit", "sent",
                                     "dropped", "duplicated", "delayed", "dropped_received",
                                     "error_frames"), 0)
         self.silent_since: float | None = None
@@ -159,8 +163,9 @@ class SimulatedFirmware:
                 msg = self.bus.recv(max(min(due) - now, 0.0))
                 now = time.perf_counter()
                 with self._lock:
-                    if msg is not None:
+                    while msg is not None:  # every frame received before the next period
                         self._receive(msg, now)
+                        msg = self.bus.recv(0.0)
                     self._flush_delayed(now)
                     if not self.lockstep and now >= next_tick:
                         self._tick()
@@ -210,6 +215,11 @@ class SimulatedFirmware:
     def _command(self, joint: int, f: dict[str, float]) -> None:
         torque = f.get("torque", 0.0)
         self.stats["commands"] += 1
+        if is_safe_state_command(f):  # zero torque: never stale, never refused (docs/can.md §4)
+            self.stats["safe_state_commands"] += 1
+            self.command[joint] = 0.0
+            self.last_command_tick[joint] = self.tick_count
+            return
         if "counter" in f and self.layout.joint_state.has("counter") and (
                 (self.counter - int(f["counter"])) % self.modulus > self.timeout_ticks):
             self.stats["stale_commands"] += 1  # answers states too old: as if missing

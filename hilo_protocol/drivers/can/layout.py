@@ -243,6 +243,18 @@ class Layout:
                 "counter") else 0.0
         return [codec.encode({"torque": float(flat[j]), **extra}, j) for j in range(4)]
 
+    def safe_state_frames(self, counter: int | None) -> list[can.Message]:
+        """The safe state on the wire: ``TorqueCommand(Torque=0, Enable=0)`` per joint, then
+        ``Control(Enable=0)`` if the profile has it.
+
+        The torque frames carry ``counter`` — the Counter of the last joint state heard — so
+        even a device that checks the counter of every command finds them current; the
+        device contract (docs/can.md §4) is that it applies them whatever the counter.
+        """
+        frames = self.torque_frames(np.zeros((2, 2)), counter, enable=False)
+        control = self.frame("control", enable=0.0, clear_fault=0.0)
+        return [*frames, *([control] if control is not None else [])]
+
     def frame(self, role: str, **values: float) -> can.Message | None:
         """A frame of an optional single-frame role (None if the profile has none)."""
         codec = self.codecs.get(role)
@@ -251,6 +263,16 @@ class Layout:
     def joint_name(self, joint: int) -> str:
         """``left_hip``, ... for a joint index."""
         return JOINT_NAMES[joint]
+
+
+def is_safe_state_command(fields: dict[str, float]) -> bool:
+    """Whether a decoded torque command asks for zero torque (``Enable`` = 0, or
+    ``Torque`` = 0): the device applies it whatever its ``Counter`` and state.
+
+    This holds on every profile — the torque is a required field, so a zero-torque
+    command exists even where the profile maps ``Enable`` or ``Counter`` to ``null``.
+    """
+    return fields.get("enable", 1.0) == 0.0 or fields.get("torque", 0.0) == 0.0
 
 
 def _joint_ids(options: CanOptions, role: str, base: int) -> list[int]:

@@ -221,6 +221,8 @@ class HostLoop:
         self.angle = np.zeros((2, 2))
         self.velocity = np.zeros((2, 2))
         self.known = np.zeros(4, dtype=bool)
+        #: The Counter of the last joint state heard (the safe state's commands carry it).
+        self.device_counter: int | None = None
         self.last_frame = np.zeros(4)
         self.last_heartbeat_sent = 0.0
         self.heartbeat_counter = 0
@@ -251,7 +253,7 @@ class HostLoop:
         self.last_poke = now
         run.started = now
         self.run = run
-        self.driver.send_control(enable=True)
+        self.driver.send_control(enable=True, run=run)
 
     def end(self) -> TrialRun | None:
         """Take the trial back; from now on the loop sends no command for it."""
@@ -319,6 +321,8 @@ class HostLoop:
     def _joint_state(self, s: JointState, now: float) -> None:
         self.device_heard.set()
         self.last_frame[s.joint] = now
+        if s.counter is not None:
+            self.device_counter = s.counter
         leg, j = divmod(s.joint, 2)
         run = self.run
         if run is None:
@@ -375,7 +379,7 @@ class HostLoop:
         if not self.driver.send_commands(frames, run):
             return
         if self.lockstep:
-            self.driver.send_frame(self.layout.frame("sync", counter=tick.counter))
+            self.driver.send_sync(tick.counter, run)
             self.last_poke = time.perf_counter()
         sent = time.perf_counter()
         if not self.lockstep and sent - tick.first > self.period:
@@ -429,6 +433,6 @@ class HostLoop:
         run.counts["resyncs"] += 1
         self.last_poke = now
         if run.last_counter is None:
-            self.driver.send_control(enable=True)
+            self.driver.send_control(enable=True, run=run)
         else:
-            self.driver.send_frame(self.layout.frame("sync", counter=run.last_counter))
+            self.driver.send_sync(run.last_counter, run)
