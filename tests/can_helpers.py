@@ -109,10 +109,11 @@ class Seen:
 
 
 class BusMonitor:
-    """A listener on a virtual channel decoding every frame with cantools (default ids)."""
+    """A listener on a channel (virtual by default) decoding every frame with cantools
+    from the shipped DBC, with the generic layout's ids."""
 
-    def __init__(self, channel: str) -> None:
-        self.bus = can.Bus(interface="virtual", channel=channel)
+    def __init__(self, channel: str, interface: str = "virtual") -> None:
+        self.bus = can.Bus(interface=interface, channel=channel)
         self.seen: list[Seen] = []
         self._routes: dict[int, tuple[Any, int | None]] = {}
         for message in DBC.messages:

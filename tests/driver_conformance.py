@@ -18,6 +18,13 @@ stiffness clamping, a non-finite stiffness as a fault never sent, the fault latc
 explicit re-arm, the emergency stop (from the trial's own callback and from another
 thread), a rejected trial, an unassisted trial's zero torque, JSON state that restores,
 an idempotent close, and for streaming drivers the watchdog and the torque ramp.
+
+And the safe-state contract (docs/can.md §4): ``safe_state()`` is no fault; every re-arm
+restores every guard (the latch, and for streaming drivers the watchdog, which catches
+the next stall like the first); and — for drivers whose wire the subclass can watch
+(:meth:`DriverConformance.command_monitor`, decoded independently of the driver) — after
+a fault every joint gets a zero-torque command, nothing but safe-state commands reach the
+device until the re-arm, and live commands come back after it.
 """
 
 from __future__ import annotations
@@ -26,6 +33,8 @@ import json
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import pytest
@@ -34,6 +43,35 @@ from hilo_protocol.drivers.base import DeviceDriver, SampleBlock, TrialCommand
 from hilo_protocol.drivers.safety import Fault, FaultKind
 from hilo_protocol.errors import TrialRejected
 from tests.can_helpers import command
+
+
+@dataclass(frozen=True)
+class WireCommand:
+    """One command as the device received it, decoded independently of the driver."""
+
+    kind: str  # "torque" (one joint), "enable" (the whole device) or "step" (lock-step)
+    joint: int | None = None  # 0..3, left hip to right knee, for "torque"
+    torque: float = 0.0  # Nm
+    enable: bool = False
+
+    @property
+    def safe(self) -> bool:
+        """A safe-state command: zero torque with the enable off, or a disable."""
+        if self.kind == "torque":
+            return self.torque == 0 and not self.enable
+        return self.kind == "enable" and not self.enable
+
+
+class CommandMonitor(Protocol):
+    """Watches what reaches the device (a bus logger, a second socket, ...)."""
+
+    def commands(self) -> list[WireCommand]:
+        """Every command seen since the monitor opened, in order."""
+        ...
+
+    def close(self) -> None:
+        """Stop watching."""
+        ...
 
 
 class DriverConformance:
@@ -49,6 +87,10 @@ class DriverConformance:
     def make_driver(self) -> DeviceDriver:
         """A new, open driver."""
         raise NotImplementedError
+
+    def command_monitor(self, driver: DeviceDriver) -> CommandMonitor | None:
+        """A monitor of what reaches ``driver``'s device (None: the wire is not visible)."""
+        return None
 
     @pytest.fixture
     def driver(self) -> Iterator[DeviceDriver]:
@@ -183,3 +225,60 @@ class DriverConformance:
         early = t < min(limits.ramp_s, self.trial_s)
         assert result.completed
         assert np.all(torque[early] <= limits.max_torque * (t[early] + 0.02) / limits.ramp_s)
+
+    # -- the safe-state contract ------------------------------------------------------
+    def test_the_safe_state_is_no_fault_and_trials_go_on(self, driver: DeviceDriver) -> None:
+        driver.safe_state()
+        driver.safe_state()
+        assert not driver.faulted
+        result = driver.run_trial(command(self.trial_s))
+        assert result.completed and np.abs(result.samples.torque).max() > 0
+
+    def test_every_re_arm_restores_every_guard(self, driver: DeviceDriver) -> None:
+        faults: list[Fault] = []
+        driver.add_fault_listener(faults.append)
+        for cycle in range(3):
+            driver.emergency_stop(f"stop {cycle + 1}")
+            assert driver.faulted and not driver.run_trial(command(self.trial_s)).completed
+            driver.arm()
+            if driver.watchdog is not None:  # a stall in the watchdog's own time, caught
+                assert driver.watchdog.tripped is None  # like the first one after a re-arm
+                stalled = driver.watchdog.check(now=time.monotonic() + 60.0)
+                assert stalled is not None and stalled.kind == FaultKind.loop_stalled
+                assert driver.faulted
+                driver.arm()
+            assert driver.run_trial(command(self.trial_s)).completed
+        expected = [FaultKind.emergency_stop] + (
+            [FaultKind.loop_stalled] if driver.watchdog is not None else [])
+        assert [f.kind for f in faults] == expected * 3
+
+    def test_after_a_fault_only_the_safe_state_reaches_the_device(self, driver: DeviceDriver
+                                                                  ) -> None:
+        monitor = self.command_monitor(driver)
+        if monitor is None:
+            pytest.skip("the conformance subclass cannot watch this driver's wire")
+        try:
+            marks: list[int] = []
+
+            def on_block(_block: SampleBlock) -> None:
+                if not marks:
+                    marks.append(len(monitor.commands()))
+                    driver.emergency_stop("stop during the trial")
+
+            result = driver.run_trial(command(4 * self.trial_s), on_block)
+            assert not result.completed and marks
+            driver.safe_state()  # what the engine does next must not bring torque back
+            assert not driver.run_trial(command(self.trial_s)).completed
+            time.sleep(0.1)  # (a streaming driver's loop runs on meanwhile)
+            after = monitor.commands()[marks[0]:]
+            first = next(i for i, c in enumerate(after) if c.safe)
+            tail = after[first:]
+            assert {c.joint for c in tail if c.kind == "torque"} == {0, 1, 2, 3}
+            assert all(c.safe for c in tail), [c for c in tail if not c.safe][:5]
+            seen = len(monitor.commands())
+            driver.arm()
+            assert driver.run_trial(command(self.trial_s)).completed
+            live = [c for c in monitor.commands()[seen:] if c.kind == "torque" and c.torque]
+            assert live  # torque is commanded again after the re-arm
+        finally:
+            monitor.close()

@@ -9,9 +9,35 @@ import pytest
 from hilo_protocol.drivers.base import DeviceDriver
 from hilo_protocol.drivers.can import CanExoskeleton
 from hilo_protocol.drivers.sim import SimulatedExoskeleton
-from tests.can_helpers import can_context, fake_context
-from tests.driver_conformance import DriverConformance
+from tests.can_helpers import BusMonitor, can_context, fake_context
+from tests.driver_conformance import CommandMonitor, DriverConformance, WireCommand
 from tests.fakes import FakeExoskeleton
+
+
+class CanWire(BusMonitor):
+    """The CAN driver's commands as a second node on its channel decodes them (cantools)."""
+
+    def commands(self) -> list[WireCommand]:
+        out = []
+        for s in self.poll():
+            if s.message == "TorqueCommand":
+                out.append(WireCommand("torque", s.joint, s.signals["Torque"],
+                                       bool(s.signals["Enable"])))
+            elif s.message == "Control":
+                out.append(WireCommand("enable", enable=bool(s.signals["Enable"])))
+            elif s.message == "Sync":
+                out.append(WireCommand("step"))
+        return out
+
+
+class CanConformance(DriverConformance):
+    """The CAN driver: streaming, its wire watched on the same channel."""
+
+    streaming = True
+
+    def command_monitor(self, driver: DeviceDriver) -> CommandMonitor | None:
+        assert isinstance(driver, CanExoskeleton)
+        return CanWire(driver.options.channel, interface=driver.options.interface)
 
 
 class TestFakeDriver(DriverConformance):
@@ -28,19 +54,16 @@ class TestSimDriver(DriverConformance):
         return SimulatedExoskeleton(fake_context(block_s=0.25))
 
 
-class TestCanLockstep(DriverConformance):
+class TestCanLockstep(CanConformance):
     """The CAN driver with the simulated firmware, lock-step on the virtual bus."""
-
-    streaming = True
 
     def make_driver(self) -> DeviceDriver:
         return CanExoskeleton(can_context(block_s=0.25))
 
 
-class TestCanRealtime(DriverConformance):
+class TestCanRealtime(CanConformance):
     """The CAN driver with the simulated firmware, in real time on the virtual bus."""
 
-    streaming = True
     trial_s = 0.5
 
     def make_driver(self) -> DeviceDriver:
@@ -48,10 +71,13 @@ class TestCanRealtime(DriverConformance):
 
 
 @pytest.mark.hardware
-class TestCanHardware(DriverConformance):
-    """A real bus and device: HILO_CAN_INTERFACE, HILO_CAN_CHANNEL (and HILO_CAN_BITRATE)."""
+class TestCanHardware(CanConformance):
+    """A real bus and device: HILO_CAN_INTERFACE, HILO_CAN_CHANNEL (and HILO_CAN_BITRATE).
 
-    streaming = True
+    The wire is watched through a second handle on the channel (socketcan sees the
+    host's own frames that way; interfaces that do not need a logger of their own).
+    """
+
     trial_s = 2.0
 
     def make_driver(self) -> DeviceDriver:

@@ -178,6 +178,31 @@ def test_the_watchdog_times_out_joint_states_only_when_expected() -> None:
     assert fault is not None and fault.kind == FaultKind.loop_stalled
 
 
+def test_every_re_arm_restores_the_watchdog() -> None:
+    """Stall → re-arm → stall, in the watchdog's own (simulated) time: each stall trips
+    once the loop has been silent for more than ``loop_timeout_s``, not before, and after
+    every re-arm again — also when another fault had latched first."""
+    env, faults = envelope()
+    dog = Watchdog(WatchdogSettings(state_timeout_s=0.05, loop_timeout_s=0.05), env.trip)
+    env.add_arm_listener(dog.rearm)
+    dog.supervise(threading.current_thread())
+    for cycle in range(4):
+        before = time.monotonic()
+        dog.loop_alive()  # the loop's last sign of life; it stalls from here
+        after = time.monotonic()
+        if cycle == 3:  # an operator's stop latched first: the watchdog's trip is not heard
+            env.trip(Fault(FaultKind.emergency_stop, "stop", "operator"))
+        assert dog.check(now=before + 0.049) is None  # within the watchdog time: quiet
+        fault = dog.check(now=after + 0.051)  # beyond it: caught
+        assert fault is not None and fault.kind == FaultKind.loop_stalled
+        assert dog.check(now=after + 10.0) is None  # one fault per stall, not one per check
+        env.arm()  # the operator's re-arm
+        assert dog.tripped is None
+    assert dog.check(now=time.monotonic() + 10.0) is not None  # still stalled: caught again
+    assert [f.kind for f in faults] == [FaultKind.loop_stalled] * 3 + [
+        FaultKind.emergency_stop, FaultKind.loop_stalled]
+
+
 # -- the base class on every driver -------------------------------------------------------
 class OddFake(FakeExoskeleton):
     """A fake whose trial goes wrong as told."""
