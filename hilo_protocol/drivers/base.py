@@ -177,7 +177,9 @@ class DeviceDriver(ABC):
       the trial. Drivers that command torque sample by sample pass every command
       through :meth:`limit_torque` (clamp, non-finite → zero and fault, ramp).
     * Any fault calls :meth:`_safe_state` at once, from whichever thread saw it, then
-      the fault listeners. The latch holds until :meth:`arm`.
+      the fault listeners. The latch holds until :meth:`arm`, which restores every guard
+      (the watchdog's own latch too). After a safe state a driver sends nothing that
+      could make the device apply torque until its next trial (docs/can.md §4).
     * Streaming drivers start the :class:`~hilo_protocol.drivers.safety.Watchdog`
       (:meth:`_start_watchdog`) and feed it from their loop.
     """
@@ -270,7 +272,8 @@ class DeviceDriver(ABC):
         A new driver starts armed (starting a session is the operator's arming); after
         a fault nothing but this clears the latch. The driver first tells the device
         (:meth:`_arm`), which may refuse with :class:`~hilo_protocol.errors.DeviceFault`
-        (e.g. its emergency-stop button is still pressed); the latch then stays.
+        (e.g. its emergency-stop button is still pressed); the latch then stays. The
+        watchdog is re-armed with the envelope, so the next stall is caught like the first.
         """
         self._arm()
         self.safety.arm()
