@@ -22,7 +22,7 @@ from hilo_protocol.drivers.can.loop import HostLoop
 from hilo_protocol.drivers.can.options import FirmwareFaults
 from hilo_protocol.drivers.safety import Fault, FaultKind
 from hilo_protocol.errors import DeviceFault, UserError
-from tests.can_helpers import can_context, command
+from tests.can_helpers import BusMonitor, can_context, command
 
 
 class Rig:
@@ -243,22 +243,30 @@ def test_the_device_emergency_stop_latches_until_released_and_re_armed(rig: Rig)
 def test_the_device_times_out_when_commands_stop(rig: Rig, monkeypatch: pytest.MonkeyPatch
                                                  ) -> None:
     original = CanExoskeleton.send_commands
-    stopped: list[float] = []
 
     def send_commands(self: CanExoskeleton, frames: Any, run: Any) -> bool:
         if run.counts["ticks"] < 50:
             return original(self, frames, run)
-        if not stopped:
-            stopped.append(time.perf_counter())
         return True  # the loop believes it sent them
 
+    monitor = BusMonitor(rig.driver.options.channel)
     monkeypatch.setattr(CanExoskeleton, "send_commands", send_commands)
-    result = rig.driver.run_trial(command(5.0))
-    at, fault = rig.first_fault()
-    assert not result.completed and fault.kind == FaultKind.device_fault
-    assert "COMMAND_TIMEOUT" in fault.message
-    timeout = rig.driver.options.simulated_firmware.command_timeout_s
-    assert timeout < at - stopped[0] < timeout + 0.05
+    try:
+        result = rig.driver.run_trial(command(5.0))
+        _, fault = rig.first_fault()
+        assert not result.completed and fault.kind == FaultKind.device_fault
+        assert "COMMAND_TIMEOUT" in fault.message
+        # in device periods, as a logger on the bus sees it: the device waited exactly its
+        # command timeout after the last command it received, then latched the fault
+        seen = monitor.poll()
+        latched = next(s.index for s in seen if s.message == "Fault")
+        assert seen[latched].signals["Code"] == 1  # COMMAND_TIMEOUT
+        last = max(s.index for s in seen[:latched] if s.message == "TorqueCommand")
+        periods = {s.signals["Counter"] for s in seen[last:latched] if s.message == "JointState"}
+        timeout = rig.driver.options.simulated_firmware.command_timeout_s
+        assert len(periods) == round(timeout * rig.ctx.rate_hz)
+    finally:
+        monitor.close()
 
 
 def test_a_device_that_does_not_enable_is_a_fault(rig: Rig) -> None:
