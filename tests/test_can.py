@@ -75,6 +75,17 @@ def test_limits_must_fit_what_the_frames_can_carry() -> None:
         Layout(parsed, limits(hip_angle_deg=[-40.0, 200.0]))
 
 
+def test_a_torque_signal_that_cannot_carry_zero_is_refused(tmp_path: Path) -> None:
+    text = (devices_dir() / "exo_h3.dbc").read_text().replace(
+        ' SG_ Torque : 0|16@1- (0.01,0) [-327.68|327.67] "Nm" EXO',
+        ' SG_ Torque : 0|16@1- (0.01,0.005) [-327.675|327.675] "Nm" EXO')
+    path = tmp_path / "offset.dbc"
+    path.write_text(text)
+    with pytest.raises(UserError, match=r"device\.options\.database: TorqueCommand\.Torque "
+                       r"cannot carry exactly 0 Nm"):
+        Layout(parse_options(options(database=str(path)), 100.0), limits())
+
+
 def test_real_hardware_needs_real_time_and_rates_are_bounded() -> None:
     cls = driver_class("can")
     real = options(simulated_firmware={"enabled": False})

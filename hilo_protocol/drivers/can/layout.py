@@ -205,6 +205,12 @@ class Layout:
         return codec
 
     def _check_limits(self, limits: Any) -> None:
+        codec = self.torque_command
+        zero = codec.decode(codec.encode({"torque": 0.0}).data)["torque"]
+        if zero != 0.0:  # the safe state is a torque command of exactly zero (docs/can.md §4)
+            raise UserError(f"device.options.database: {codec.message.name}."
+                            f"{codec.signals['torque'][0]} cannot carry exactly 0 Nm (it "
+                            f"decodes as {zero:g} Nm); the safe state needs zero torque")
         lo, hi = self.torque_command.range("torque")
         if not (lo <= -limits.max_torque and limits.max_torque <= hi):
             raise UserError(f"device.limits.max_torque_nm: {limits.max_torque:g} Nm is more "
