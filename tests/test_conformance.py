@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+import can
 import pytest
 
 from hilo_protocol.drivers.base import DeviceDriver
@@ -37,7 +38,11 @@ class CanConformance(DriverConformance):
 
     def command_monitor(self, driver: DeviceDriver) -> CommandMonitor | None:
         assert isinstance(driver, CanExoskeleton)
-        return CanWire(driver.options.channel, interface=driver.options.interface)
+        try:
+            return CanWire(driver.options.channel, interface=driver.options.interface)
+        except (can.CanError, OSError, ValueError) as exc:  # no second handle on this one
+            pytest.skip(f"cannot watch {driver.options.interface} {driver.options.channel}: "
+                        f"{exc}")
 
 
 class TestFakeDriver(DriverConformance):
