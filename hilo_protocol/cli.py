@@ -7,7 +7,9 @@
     hilo-protocol --multirun hydra/launcher=joblib +participant=virtual \
         'participant.seed=range(1,51)' day=all     # 50 virtual people on every local core
 
-A user's mistake prints one line and exits with code 2, before any data is touched.
+A user's mistake prints one line and exits with code 2, before any data is touched; a
+data folder that cannot be written (full, read-only, no permission) prints one line
+naming the path and the cause and exits with code 4 (resumable once it is fixed).
 ``console=auto`` (the default) shows the live console (``hilo_protocol.console``) when
 stdin and stdout are terminals and plain log lines otherwise; ``console=rich`` and
 ``console=plain`` force one (see docs/console.md). ``feedback.enabled=true`` serves the
@@ -47,7 +49,10 @@ from hilo_protocol.console_plain import (
 from hilo_protocol.errors import (
     EXIT_DEVICE_FAULT,
     EXIT_INTERRUPTED,
+    EXIT_STORAGE_ERROR,
     EXIT_USER_ERROR,
+    STORAGE_HINT,
+    StorageError,
     UserError,
 )
 from hilo_protocol.resources import conf_dir, devices_dir, protocols_dir
@@ -252,6 +257,9 @@ def _hydra_main(cfg: DictConfig) -> int:
         except UserError as exc:
             print(f"hilo-protocol: error: {exc}", file=sys.stderr)
             code = EXIT_USER_ERROR
+        except StorageError as exc:
+            print(f"hilo-protocol: storage error: {exc} — {STORAGE_HINT}", file=sys.stderr)
+            code = EXIT_STORAGE_ERROR
         if code:
             sys.exit(code)
         return 0
@@ -267,6 +275,9 @@ def _hydra_main(cfg: DictConfig) -> int:
         if isinstance(exc, ParticipantLocked):
             error += " (is this participant twice in the sweep?)"
         log.error("error: %s", error)
+    except StorageError as exc:
+        error, code = f"storage error: {exc}", EXIT_STORAGE_ERROR
+        log.error("%s — %s", error, STORAGE_HINT)
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
@@ -281,7 +292,9 @@ def _hydra_main(cfg: DictConfig) -> int:
 
 
 _REASONS = {EXIT_INTERRUPTED: "stopped safely (resumable: rerun the same command)",
-            EXIT_DEVICE_FAULT: "device fault, safe state reached (resumable)"}
+            EXIT_DEVICE_FAULT: "device fault, safe state reached (resumable)",
+            EXIT_STORAGE_ERROR: "storage error, safe state reached (resumable once the "
+                                "data folder is fixed; see the job's log)"}
 
 
 #: The sweep-starting process's own SIGINT/SIGTERM handlers, while a multirun runs.
@@ -313,7 +326,7 @@ class MultirunReport(Callback):
     While the sweep runs, Ctrl-C stops it safely (:func:`_stop_multirun`). When it ends,
     it reads every job's ``result.json``, prints one line per failed job and sets the
     exit code of the whole run: 0 if every job succeeded, else the largest exit code of
-    any job (130 stopped > 3 device fault > 2 mistake).
+    any job (130 stopped > 4 storage > 3 device fault > 2 mistake).
     """
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:

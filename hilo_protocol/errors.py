@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import errno
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
 
 class UserError(Exception):
     """A mistake in the user's input (config, command line, data folder state).
@@ -13,6 +19,59 @@ class UserError(Exception):
 
 class DeviceFault(Exception):
     """The device reported a fault or stopped answering; the trial is aborted."""
+
+
+class StorageError(Exception):
+    """The data folder cannot be read or written: a full disk, a read-only mount, no
+    permission, a file where a folder should be.
+
+    Never a device fault: drivers let it pass (after the safe state) and the session
+    stops at once, keeping everything already durable; the CLI prints the message on
+    one line and exits with :data:`EXIT_STORAGE_ERROR`. Rerunning the same command once
+    the folder is fixed resumes where the session stopped.
+    """
+
+    def __init__(self, path: str | Path, cause: str, doing: str = "write") -> None:
+        super().__init__(f"cannot {doing} {path}: {cause}")
+        self.path = Path(path)
+        self.cause = cause
+
+    @classmethod
+    def from_os_error(cls, path: str | Path, exc: OSError, doing: str = "write"
+                      ) -> StorageError:
+        """The error for ``exc``, raised while doing ``doing`` to ``path``."""
+        return cls(path, storage_cause(exc, path), doing)
+
+
+#: What the operator does after a :class:`StorageError` (said on the error's line).
+STORAGE_HINT = ("fix the data folder (free space, permissions, mount) and rerun the same "
+                "command; it resumes where it stopped")
+
+
+def storage_cause(exc: OSError, path: str | Path | None = None) -> str:
+    """The cause of ``exc`` in a few words, e.g. ``no space left on device``.
+
+    For a file where a folder should be, the file is named when it is not ``path``.
+    """
+    if exc.errno in (errno.EEXIST, errno.ENOTDIR):
+        target = Path(os.fsdecode(exc.filename)) if exc.filename is not None else Path(path or "")
+        in_way = next((p for p in (*reversed(target.parents), target)
+                       if p.exists() and not p.is_dir()), target)
+        named = in_way != Path(path or "")
+        return "a file is where a folder should be" + (f" ({in_way})" if named else "")
+    if exc.errno is not None:
+        text = os.strerror(exc.errno)
+        return text[:1].lower() + text[1:]
+    return str(exc) or type(exc).__name__
+
+
+@contextmanager
+def storage_errors(path: str | Path, doing: str = "write") -> Iterator[None]:
+    """Turn an :class:`OSError` inside the block into a :class:`StorageError` on ``path``."""
+    try:
+        yield
+    except OSError as exc:
+        raise StorageError.from_os_error(path, exc, doing) from exc
 
 
 class SessionInterrupted(BaseException):
@@ -33,3 +92,6 @@ EXIT_USER_ERROR = 2
 EXIT_INTERRUPTED = 130
 #: Exit code after a device fault or emergency stop: safe state reached, resumable.
 EXIT_DEVICE_FAULT = 3
+#: Exit code when the data folder cannot be written (full, read-only, no permission):
+#: safe state reached, nothing durable lost, resumable once the folder is fixed.
+EXIT_STORAGE_ERROR = 4

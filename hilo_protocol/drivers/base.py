@@ -32,7 +32,7 @@ from hilo_protocol.drivers.safety import (
     Watchdog,
     WatchdogSettings,
 )
-from hilo_protocol.errors import TrialRejected, UserError
+from hilo_protocol.errors import StorageError, TrialRejected, UserError
 from hilo_protocol.reference_path import ReferencePath
 
 LEGS: tuple[str, str] = ("left", "right")
@@ -214,8 +214,10 @@ class DeviceDriver(ABC):
         """Run one trial at the limited stiffness; ``on_block`` sees samples as they come.
 
         Returns ``completed=False`` (with ``fault``) if the envelope is faulted before or
-        during the trial; :class:`~hilo_protocol.errors.TrialRejected` and interrupts
-        raised by ``on_block`` pass through after the safe state.
+        during the trial; :class:`~hilo_protocol.errors.TrialRejected`,
+        :class:`~hilo_protocol.errors.StorageError` (the recording failed: not the
+        device's fault) and interrupts raised by ``on_block`` pass through after the
+        safe state.
         """
         fault = self.safety.fault
         if fault is not None:
@@ -240,7 +242,7 @@ class DeviceDriver(ABC):
             result = self._run_trial(safe, guarded)
         except TrialAborted:
             result = self._partial(safe, seen)
-        except TrialRejected:
+        except (TrialRejected, StorageError):
             self.safe_state()
             raise
         except Exception as exc:

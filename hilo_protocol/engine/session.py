@@ -1,11 +1,13 @@
 """One session: a participant's day, from checks through the engine to a safe end.
 
 Order matters for "bad input touches no data": everything that can be refused (config,
-day prerequisites, drift, lock) is checked before the first byte is written.
+day prerequisites, drift, lock, the device) is checked before the first byte of the
+session is written (see :func:`run_session`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -15,6 +17,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from types import FrameType
 
 from omegaconf import OmegaConf
@@ -24,28 +27,32 @@ from hilo_protocol.clock import Clock, SimulatedClock, WallClock
 from hilo_protocol.config.build import build_controller, build_cost_weights, build_reference_path
 from hilo_protocol.config.schema import AppConfig
 from hilo_protocol.drivers import create_driver, driver_class
-from hilo_protocol.drivers.base import DeviceContext, DeviceLimits
+from hilo_protocol.drivers.base import DeviceContext, DeviceDriver, DeviceLimits
 from hilo_protocol.engine.drift import diff_settings, optimisation_settings
 from hilo_protocol.engine.engine import Engine, EngineParts, Observer
 from hilo_protocol.engine.operator import AutoOperator, Operator
 from hilo_protocol.engine.optimizer_state import restore_optimizer, save_snapshot
 from hilo_protocol.engine.plan import DayPlan, compile_day
 from hilo_protocol.engine.progress import Progress, progress_from_events
-from hilo_protocol.engine.trials_table import write_trials_csv
+from hilo_protocol.engine.trials_table import render_trials_csv, write_trials_csv
 from hilo_protocol.errors import (
     EXIT_DEVICE_FAULT,
     EXIT_INTERRUPTED,
+    EXIT_STORAGE_ERROR,
+    STORAGE_HINT,
     DeviceFault,
     SessionInterrupted,
+    StorageError,
     UserError,
+    storage_errors,
 )
-from hilo_protocol.optimizer import OptimizerSettings
+from hilo_protocol.optimizer import Optimizer, OptimizerSettings
 from hilo_protocol.recording import Recorder, recording_path
 from hilo_protocol.reference_path import ReferencePath
 from hilo_protocol.seeds import derive_seed
 from hilo_protocol.storage.atomic import atomic_write, critical_section
-from hilo_protocol.storage.folder import ParticipantFolder
-from hilo_protocol.storage.journal import Journal, read_journal
+from hilo_protocol.storage.folder import ParticipantFolder, remove_made
+from hilo_protocol.storage.journal import Event, Journal, read_journal
 from hilo_protocol.storage.lock import ParticipantLock
 
 log = logging.getLogger(__name__)
@@ -133,7 +140,8 @@ def _signals_raise() -> Iterator[None]:
 def _write_config_copy(prep: Prepared, session_number: int) -> str:
     name = f"d{prep.app.day}-session{session_number:02d}.yaml"
     text = OmegaConf.to_yaml(OmegaConf.structured(prep.app))
-    atomic_write(prep.folder.sessions / name, text.encode())
+    with storage_errors(prep.folder.sessions / name):
+        atomic_write(prep.folder.sessions / name, text.encode())
     return f"sessions/{name}"
 
 
@@ -178,95 +186,188 @@ def study_days(app: AppConfig) -> list[int]:
 
 def run_session(app: AppConfig, observers: list[Observer] | None = None,
                 operator: Operator | None = None) -> int:
-    """Run (or resume) the configured day; return the process exit code."""
+    """Run (or resume) the configured day; return the process exit code.
+
+    A start that is refused writes nothing: every check first (:func:`prepare`), then
+    the participant's lock, the checks again under it, the optimiser restored from what
+    is there and the device connected — and only then the journal and the session's
+    files. A session refused under the lock (the device dead at start, a missing CAN
+    interface) leaves the folder as it found it. The lock comes before the device, so a
+    process refused as a duplicate never talks to a device another process is using.
+
+    A data folder that cannot be written before the lock is held (read-only, no
+    permission, a file in the way) raises :class:`StorageError`; once the session runs,
+    a failing write stops it with the device in the safe state, everything durable kept,
+    one error line and :data:`EXIT_STORAGE_ERROR`.
+    """
     prep = prepare(app)
-    observers = list(observers or [])
-    log.info(describe_resume(prep))
     if app.day in prep.progress.days_completed:
+        log.info(describe_resume(prep))
         return 0
-    prep.folder.root.mkdir(parents=True, exist_ok=True)  # the lock file lives there
-    with ParticipantLock(prep.folder.root) as lock, _signals_raise():
-        # Checked again under the lock: another process (a duplicate job of a parallel
-        # multirun, or a day=all run between two days) may have run this day meanwhile.
-        prep = prepare(app)
-        if app.day in prep.progress.days_completed:
-            log.info(describe_resume(prep))
-            return 0
-        prep.folder.create(recordings=app.record)
-        journal = Journal(prep.folder.journal)
+    made = prep.folder.create_root()  # the lock file lives there
+    lock = ParticipantLock(prep.folder.root)
+    try:
+        lock.acquire()
+    except BaseException:
+        remove_made(made)
+        raise
+    wrote = False
+    try:
+        with _signals_raise():
+            try:
+                # Checked again under the lock: another process (a duplicate job of a
+                # parallel multirun, or a day=all run between two days) may have run
+                # this day meanwhile.
+                prep = prepare(app)
+                log.info(describe_resume(prep))
+                if app.day in prep.progress.days_completed:
+                    return 0
+                clock: Clock = WallClock() if app.realtime else SimulatedClock()
+                optimizer = restore_optimizer(
+                    optimizer_settings(app),
+                    derive_seed("optimizer", app.protocol.name, app.participant.id),
+                    prep.folder.optimizer_state, prep.progress)
+                driver = _make_driver(app, prep.path, clock)  # a dead device: UserError
+            except SessionInterrupted as stop:
+                log.warning("stopped (%s) before the session started; nothing written",
+                            stop.signal_name)
+                return EXIT_INTERRUPTED
+            wrote = True
+            session = Session(prep, driver, optimizer, clock, lock)
+            try:
+                return session.open(observers or [], operator or AutoOperator())
+            finally:
+                driver.close()
+    finally:
+        lock.release(discard=not wrote)
+        if not wrote:
+            remove_made(made)
+
+
+@dataclass
+class Session:
+    """A session whose device is connected: its files, journal, recording and engine."""
+
+    prep: Prepared
+    driver: DeviceDriver
+    optimizer: Optimizer
+    clock: Clock
+    lock: ParticipantLock
+
+    def open(self, observers: list[Observer], operator: Operator) -> int:
+        """Create the session's files and run it; the exit code."""
+        app = self.prep.app
+        self.prep.folder.create(recordings=app.record)
+        journal = Journal(self.prep.folder.journal)
         try:
-            return _run_locked(prep, journal, observers, operator or AutoOperator(), lock)
+            return self._record(journal, observers, operator)
         except SessionInterrupted as stop:  # while the session was being set up or closed
             with critical_section():
                 journal.append("session_interrupted", day=app.day, reason=stop.signal_name)
             log.warning("stopped (%s) outside a step; rerun the same command to resume",
                         stop.signal_name)
             return EXIT_INTERRUPTED
+        except StorageError as error:  # before the engine ran, or writing the recording's end
+            self.driver.safe_state()
+            return _storage_stopped(error)
         finally:
             journal.close()
 
-
-def _run_locked(prep: Prepared, journal: Journal, observers: list[Observer],
-                operator: Operator, lock: ParticipantLock) -> int:
-    app = prep.app
-    progress = progress_from_events(journal.events)
-    clock: Clock = WallClock() if app.realtime else SimulatedClock()
-    opt_seed = derive_seed("optimizer", app.protocol.name, app.participant.id)
-    optimizer = restore_optimizer(optimizer_settings(app), opt_seed,
-                                  prep.folder.optimizer_state, progress)
-    driver = _make_driver(app, prep.path, clock)
-    session_number = progress.sessions + 1
-    recorder = None
-    if app.record:  # record=false (rehearsals of many virtual participants): no MCAP file
+    def _record(self, journal: Journal, observers: list[Observer], operator: Operator) -> int:
+        """Open the session's recording (``record=true``) around :meth:`_run`."""
+        app, prep = self.prep.app, self.prep
+        session_number = progress_from_events(journal.events).sessions + 1
+        if not app.record:  # rehearsals of many virtual participants: no MCAP file
+            return self._run(journal, observers, operator, session_number)
         recorder = Recorder(recording_path(prep.folder.recordings, app.day, session_number),
                             config_yaml=OmegaConf.to_yaml(OmegaConf.structured(app)),
                             plan=prep.plan, participant=app.participant.id,
                             study=app.protocol.name, day=app.day, history=journal.events)
-        observers = [*observers, recorder]
-    parts = EngineParts(
-        app=app, plan=prep.plan, weights=build_cost_weights(app), journal=journal,
-        optimizer=optimizer, driver=driver,
-        save_optimizer=lambda o: save_snapshot(prep.folder.optimizer_state, o),
-        after_trial=lambda events: write_trials_csv(prep.folder.trials_csv, events),
-        observers=observers, operator=operator, clock=clock)
-    engine = Engine(parts)
-    try:
-        config_file = _write_config_copy(prep, session_number)
-        engine.emit("session_started", day=app.day, resumed=progress.sessions > 0,
-                    pid=os.getpid(), host=socket.gethostname(), version=__version__,
-                    config_file=config_file, settings=prep.settings,
-                    stale_lock=lock.previous_holder, message=describe_resume(prep))
-        if prep.drift:
-            engine.emit("config_change_accepted", changes=prep.drift)
-        if app.day not in progress.plans:
-            engine.emit("day_planned", day=app.day, steps=[s.id for s in prep.plan.steps],
-                        validation_order=[[str(c) for c in r] for r in prep.plan.validation_order],
-                        duration_s=prep.plan.duration_s)
-        _resume_bookkeeping(engine, prep)
-        driver.start_day(app.day, progress.device_state)
-        engine.run()
-        write_trials_csv(prep.folder.trials_csv, journal.events)
-        engine.emit("session_ended", day=app.day, status="day_completed")
-        return 0
-    except SessionInterrupted as stop:
-        with critical_section():
-            _stop_safely(engine, driver, f"operator stop ({stop.signal_name})")
-            engine.emit("session_interrupted", day=app.day, reason=stop.signal_name)
-        log.warning("session stopped safely (%s); rerun the same command to resume",
-                    stop.signal_name)
-        return EXIT_INTERRUPTED
-    except DeviceFault as fault:
-        with critical_section():
-            _stop_safely(engine, driver, f"device fault: {fault}")
-            engine.emit("session_interrupted", day=app.day, reason=f"device fault: {fault}")
-        log.error("device fault: %s — device in safe state; rerun to resume", fault)
-        return EXIT_DEVICE_FAULT
-    finally:
         try:
-            driver.close()
-        finally:
-            if recorder is not None:
+            code = self._run(journal, [*observers, recorder], operator, session_number)
+        except BaseException:
+            with contextlib.suppress(StorageError):  # the error on its way out says it
                 recorder.close()
+            raise
+        recorder.close()  # a StorageError: the recording's summary could not be written
+        return code
+
+    def _run(self, journal: Journal, observers: list[Observer], operator: Operator,
+             session_number: int) -> int:
+        prep, driver = self.prep, self.driver
+        app = prep.app
+        progress = progress_from_events(journal.events)
+        state, table = prep.folder.optimizer_state, prep.folder.trials_csv
+
+        def save_optimizer(optimizer: Optimizer) -> None:
+            with storage_errors(state):
+                save_snapshot(state, optimizer)
+
+        def after_trial(events: list[Event]) -> None:
+            with storage_errors(table):
+                write_trials_csv(table, events)
+
+        engine = Engine(EngineParts(
+            app=app, plan=prep.plan, weights=build_cost_weights(app), journal=journal,
+            optimizer=self.optimizer, driver=driver, save_optimizer=save_optimizer,
+            after_trial=after_trial, observers=observers, operator=operator,
+            clock=self.clock))
+        try:
+            config_file = _write_config_copy(prep, session_number)
+            engine.emit("session_started", day=app.day, resumed=progress.sessions > 0,
+                        pid=os.getpid(), host=socket.gethostname(), version=__version__,
+                        config_file=config_file, settings=prep.settings,
+                        stale_lock=self.lock.previous_holder, message=describe_resume(prep))
+            if prep.drift:
+                engine.emit("config_change_accepted", changes=prep.drift)
+            if app.day not in progress.plans:
+                engine.emit("day_planned", day=app.day, steps=[s.id for s in prep.plan.steps],
+                            validation_order=[[str(c) for c in r]
+                                              for r in prep.plan.validation_order],
+                            duration_s=prep.plan.duration_s)
+            _resume_bookkeeping(engine, prep)
+            _catch_up_trials_csv(table, journal.events)
+            driver.start_day(app.day, progress.device_state)
+            engine.run()
+            after_trial(journal.events)
+            engine.emit("session_ended", day=app.day, status="day_completed")
+            return 0
+        except SessionInterrupted as stop:
+            with critical_section():
+                _stop_safely(engine, driver, f"operator stop ({stop.signal_name})")
+                engine.emit("session_interrupted", day=app.day, reason=stop.signal_name)
+            log.warning("session stopped safely (%s); rerun the same command to resume",
+                        stop.signal_name)
+            return EXIT_INTERRUPTED
+        except DeviceFault as fault:
+            with critical_section():
+                _stop_safely(engine, driver, f"device fault: {fault}")
+                engine.emit("session_interrupted", day=app.day, reason=f"device fault: {fault}")
+            log.error("device fault: %s — device in safe state; rerun to resume", fault)
+            return EXIT_DEVICE_FAULT
+        except StorageError as error:
+            with critical_section(), contextlib.suppress(StorageError):
+                # journaled if the journal still takes it; else the resume finds the
+                # trial unfinished and journals it then
+                _stop_safely(engine, driver, f"storage: {error}")
+                engine.emit("session_interrupted", day=app.day, reason=f"storage: {error}")
+            return _storage_stopped(error)
+
+
+def _storage_stopped(error: StorageError) -> int:
+    """The one line of a session stopped by its data folder; :data:`EXIT_STORAGE_ERROR`."""
+    log.error("storage error: %s — device in safe state, nothing journaled is lost; %s",
+              error, STORAGE_HINT)
+    return EXIT_STORAGE_ERROR
+
+
+def _catch_up_trials_csv(path: Path, events: list[Event]) -> None:
+    """Rewrite ``trials.csv`` if it lags the journal (its last write failed)."""
+    if not any(e["event"] == "trial_completed" for e in events):
+        return
+    with storage_errors(path):
+        if not path.exists() or path.read_bytes() != render_trials_csv(events):
+            write_trials_csv(path, events)
 
 
 def _stop_safely(engine: Engine, driver: object, reason: str) -> None:

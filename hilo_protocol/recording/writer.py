@@ -7,6 +7,11 @@ trial; the file is fsync'd when a trial or session ends. :meth:`Recorder.close` 
 Ctrl-C) writes the summary and index. A file without them (a killed session) is still
 read by :mod:`hilo_protocol.recording.reader`, which falls back to a linear read.
 
+A write that fails (full disk, read-only mount) raises
+:class:`~hilo_protocol.errors.StorageError` naming the file — never a device fault: the
+session stops at once, and the file keeps every message written before the failure. The
+recorder then writes nothing more (later events and :meth:`Recorder.close` only close it).
+
 The session timeline (``log_time`` of every message, ns since the Unix epoch) starts at
 the wall time the recorder opens and advances with the wall clock or with the protocol's
 own durations, whichever is later: in the lab it is wall time; in a simulation faster
@@ -17,6 +22,7 @@ are at its start (``t0_ns``) plus each sample's ``time_s``.
 from __future__ import annotations
 
 import binascii
+import contextlib
 import json
 import math
 import os
@@ -34,6 +40,7 @@ from mcap.writer import CompressionType, Writer
 from hilo_protocol import __version__
 from hilo_protocol.drivers.base import SampleBlock
 from hilo_protocol.engine.plan import DayPlan, Step
+from hilo_protocol.errors import StorageError, storage_errors
 from hilo_protocol.recording.schemas import (
     FORMAT_VERSION,
     QUANTITIES,
@@ -140,13 +147,15 @@ class Recorder:
         ``message_span_s`` (at most this much of samples per message and per chunk) are
         described in ``docs/recordings.md``; ``fsync=False`` skips the fsync at the end of
         each trial; ``wall_ns`` is the wall clock (ns since the epoch), for tests.
-        Errors writing the file are raised to the caller (the engine stops safely)."""
+        Errors writing the file are raised as :class:`StorageError` (the session stops
+        safely); a file that cannot even be started is removed again."""
         self.encoding = SampleEncoding(sample_encoding)
         self.message_span_s = float(message_span_s)
         self._fsync = fsync
         self._wall_ns = wall_ns
         self._lock = threading.RLock()
         self._closed = False
+        self.failure: StorageError | None = None
         self._steps = {s.id: s for s in plan.steps}
         self._population: dict[int, list[dict[str, Any]]] = {}
         for event in history:
@@ -154,11 +163,25 @@ class Recorder:
         self._attempt: _Attempt | None = None
         self._break_end_ns = 0
         self.started_ns = self._cursor = int(wall_ns())
-        self.path = _free_path(Path(path))
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        # lives as long as the recorder; every message is flushed to the OS (Writer.flush)
-        self._fh = open(self.path, "xb", buffering=_BUFFER_BYTES)  # noqa: SIM115
-        if fsync:
+        self.path = Path(path)
+        with storage_errors(self.path):
+            self.path = _free_path(self.path)
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            # lives as long as the recorder; every message is flushed to the OS (Writer.flush)
+            self._fh = open(self.path, "xb", buffering=_BUFFER_BYTES)  # noqa: SIM115
+        try:
+            self._start(participant, study, day, config_yaml, plan, compression)
+        except OSError as exc:
+            error = self._failed(exc)
+            self._closed = True
+            with contextlib.suppress(OSError):
+                self.path.unlink(missing_ok=True)  # no session in it yet
+            raise error from exc
+
+    def _start(self, participant: str, study: str, day: int, config_yaml: str,
+               plan: DayPlan, compression: str) -> None:
+        """The file's header, the session's config and plan (the first messages)."""
+        if self._fsync:
             fsync_dir(self.path.parent)  # the new file survives a power cut
         self._writer = Writer(self._fh, chunk_size=64 * 1024 * 1024,
                               compression=_COMPRESSION[compression])
@@ -189,45 +212,57 @@ class Recorder:
     def on_event(self, event: dict[str, Any]) -> None:
         """Record a journaled event on ``/events`` and, as it applies, the other topics."""
         with self._lock, critical_section():
-            if self._closed:
+            if self._closed or self.failure is not None:
                 return
-            name = event.get("event")
-            self._remember(event)
-            if name in ("trial_started", "trial_completed", "trial_aborted"):
-                self._end_attempt()
-            elif name == "break_completed":
-                self._cursor = max(self._cursor, self._break_end_ns)
-            t = self._now()
-            if name == "trial_started":
-                self._attempt = _Attempt(str(event["step"]), int(event.get("attempt", 1)), t,
-                                         end_ns=t)
-            elif name == "break_started":
-                self._break_end_ns = t + int(float(event.get("duration_s", 0.0)) * 1e9)
-            self._write(Topic.EVENTS, t, event)
-            self._derived(name, event, t)
-            self._writer.flush()
-            if name in ("trial_completed", "trial_aborted", "session_interrupted",
-                        "session_ended", "day_completed"):
-                self._sync()
+            try:
+                self._record_event(event)
+            except OSError as exc:
+                raise self._failed(exc) from exc
+
+    def _record_event(self, event: dict[str, Any]) -> None:
+        name = event.get("event")
+        self._remember(event)
+        if name in ("trial_started", "trial_completed", "trial_aborted"):
+            self._end_attempt()
+        elif name == "break_completed":
+            self._cursor = max(self._cursor, self._break_end_ns)
+        t = self._now()
+        if name == "trial_started":
+            self._attempt = _Attempt(str(event["step"]), int(event.get("attempt", 1)), t,
+                                     end_ns=t)
+        elif name == "break_started":
+            self._break_end_ns = t + int(float(event.get("duration_s", 0.0)) * 1e9)
+        self._write(Topic.EVENTS, t, event)
+        self._derived(name, event, t)
+        self._writer.flush()
+        if name in ("trial_completed", "trial_aborted", "session_interrupted",
+                    "session_ended", "day_completed"):
+            self._sync()
 
     def on_samples(self, step: Step, block: SampleBlock) -> None:
         """Buffer ``block`` and write every whole message (≤ ``message_span_s``) of it."""
         if len(block) == 0:
             return
         with self._lock, critical_section():
-            if self._closed:
+            if self._closed or self.failure is not None:
                 return
-            a = self._attempt
-            if a is None or a.step != step.id:  # samples without trial_started
-                self._end_attempt()
-                start = self._now()
-                a = self._attempt = _Attempt(step.id, 0, start, end_ns=start)
-            a.buffer.append(block)
-            a.buffered += len(block)
-            if not a.per_message:
-                a.per_message = self._samples_per_message(a.buffer)
-            while a.per_message and a.buffered >= a.per_message:
-                self._write_samples(a, a.per_message)
+            try:
+                self._record_samples(step, block)
+            except OSError as exc:
+                raise self._failed(exc) from exc
+
+    def _record_samples(self, step: Step, block: SampleBlock) -> None:
+        a = self._attempt
+        if a is None or a.step != step.id:  # samples without trial_started
+            self._end_attempt()
+            start = self._now()
+            a = self._attempt = _Attempt(step.id, 0, start, end_ns=start)
+        a.buffer.append(block)
+        a.buffered += len(block)
+        if not a.per_message:
+            a.per_message = self._samples_per_message(a.buffer)
+        while a.per_message and a.buffered >= a.per_message:
+            self._write_samples(a, a.per_message)
 
     def close(self) -> None:
         """Write the buffered samples, the summary and the index; close the file.
@@ -237,14 +272,24 @@ class Recorder:
             if self._closed:
                 return
             self._closed = True
+            if self.failure is not None:
+                return  # _failed closed the file
             try:
                 self._end_attempt()
                 self._writer.finish()
                 self._fh.flush()
                 if self._fsync:
                     os.fsync(self._fh.fileno())
-            finally:
                 self._fh.close()
+            except OSError as exc:
+                raise self._failed(exc) from exc
+
+    def _failed(self, exc: OSError) -> StorageError:
+        """Remember the failure and close the file (what is buffered may be lost)."""
+        self.failure = StorageError.from_os_error(self.path, exc)
+        with contextlib.suppress(OSError):
+            self._fh.close()
+        return self.failure
 
     @property
     def closed(self) -> bool:

@@ -1,9 +1,17 @@
-"""The participant's data folder and the files in it (see docs/data-layout.md)."""
+"""The participant's data folder and the files in it (see docs/data-layout.md).
+
+Creating folders never ends in a traceback: a read-only mount, no permission or a file
+where a folder should be is a :class:`~hilo_protocol.errors.StorageError` naming the
+folder and the cause.
+"""
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from pathlib import Path
+
+from hilo_protocol.errors import storage_errors
 
 
 @dataclass(frozen=True)
@@ -42,7 +50,26 @@ class ParticipantFolder:
         """MCAP recordings, one per session (see docs/recordings.md)."""
         return self.root / "recordings"
 
+    def create_root(self) -> list[Path]:
+        """Make the participant's folder (and missing parents) for its lock.
+
+        Returns the folders this call made, outermost first, for :func:`remove_made` when
+        the session is refused before it writes anything else.
+        """
+        with storage_errors(self.root, "create folder"):
+            missing = [p for p in (self.root, *self.root.parents) if not p.exists()]
+            self.root.mkdir(parents=True, exist_ok=True)
+        return missing[::-1]
+
     def create(self, recordings: bool = True) -> None:
         """Make the folder and its subfolders (``recordings/`` only if recording)."""
         for folder in (self.root, self.sessions, *([self.recordings] if recordings else [])):
-            folder.mkdir(parents=True, exist_ok=True)
+            with storage_errors(folder, "create folder"):
+                folder.mkdir(parents=True, exist_ok=True)
+
+
+def remove_made(folders: list[Path]) -> None:
+    """Remove the folders :meth:`ParticipantFolder.create_root` made, if still empty."""
+    for folder in reversed(folders):
+        with contextlib.suppress(OSError):  # not empty (another process), or already gone
+            folder.rmdir()

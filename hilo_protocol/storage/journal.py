@@ -5,10 +5,16 @@ Every event is one line ``{"seq": n, "event": ..., "time": ..., ..., "crc": c}``
 is flushed and fsync'd before :meth:`Journal.append` returns. On reading, a torn last line
 (a power cut mid-write) is reported and ignored; any other unreadable line, a checksum
 mismatch or a gap in ``seq`` raises :class:`JournalCorrupt` naming the line.
+
+A journal that cannot be read or written (full disk, read-only mount, no permission) is
+a :class:`~hilo_protocol.errors.StorageError`. An append that fails leaves the journal
+as it was before it (the partial line is cut off again where possible, else it is a torn
+last line) and the journal refuses every later append: nothing after a lost event.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -18,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hilo_protocol.errors import UserError
+from hilo_protocol.errors import StorageError, UserError, storage_errors
 from hilo_protocol.storage.atomic import critical_section, fsync_dir
 from hilo_protocol.storage.crash import crashpoint
 
@@ -53,9 +59,10 @@ class JournalRead:
 def read_journal(path: Path) -> JournalRead:
     """Read and verify every event; tolerate only a torn last line."""
     path = Path(path)
-    if not path.exists():
-        return JournalRead([], 0, b"")
-    data = path.read_bytes()
+    with storage_errors(path, "read"):
+        if not path.exists():
+            return JournalRead([], 0, b"")
+        data = path.read_bytes()
     events: list[Event] = []
     offset = 0
     lines = data.split(b"\n")
@@ -97,10 +104,13 @@ class Journal:
         self.path = Path(path)
         found = read_journal(self.path)
         self.events: list[Event] = found.events
-        if found.torn_tail:
-            self._set_aside_torn_tail(found)
-        self._fh = open(self.path, "ab")  # noqa: SIM115 - lives as long as the journal
-        fsync_dir(self.path.parent)
+        self._failure: StorageError | None = None
+        with storage_errors(self.path):
+            if found.torn_tail:
+                self._set_aside_torn_tail(found)
+            self._fh = open(self.path, "ab")  # noqa: SIM115 - lives as long as the journal
+            self._valid_bytes = self._fh.tell()  # where the last whole event ends
+            fsync_dir(self.path.parent)
 
     def _set_aside_torn_tail(self, found: JournalRead) -> None:
         aside = self.path.with_name(f"{self.path.name}.torn-{int(time.time())}")
@@ -123,17 +133,40 @@ class Journal:
         line = encode_event(record)
         half = len(line) // 2
         with critical_section():
-            self._fh.write(line[:half])
-            self._fh.flush()
-            crashpoint("journal.mid_write")
-            self._fh.write(line[half:])
-            self._fh.flush()
-            os.fsync(self._fh.fileno())
+            if self._failure is not None:
+                raise self._failure
+            try:
+                self._fh.write(line[:half])
+                self._fh.flush()
+                crashpoint("journal.mid_write")
+                self._fh.write(line[half:])
+                self._fh.flush()
+                os.fsync(self._fh.fileno())
+            except OSError as exc:
+                raise self._failed(exc) from exc
+            self._valid_bytes += len(line)
             self.events.append(record)
         crashpoint(f"journal.after.{event}")
         return record
 
+    def _failed(self, exc: OSError) -> StorageError:
+        """Close the file and cut off what reached it of the failed line; refuse from now."""
+        self._failure = StorageError.from_os_error(self.path, exc)
+        with contextlib.suppress(OSError):  # its buffer may hold part of the line
+            self._fh.close()
+        try:
+            os.truncate(self.path, self._valid_bytes)  # needs no space
+        except OSError:
+            log.debug("journal %s: could not cut off the failed line", self.path)
+        return self._failure
+
+    @property
+    def failed(self) -> StorageError | None:
+        """The error that stopped appends, if one did."""
+        return self._failure
+
     def close(self) -> None:
         """Close the file (every event is already durable)."""
         if not self._fh.closed:
-            self._fh.close()
+            with storage_errors(self.path):
+                self._fh.close()
