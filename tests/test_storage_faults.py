@@ -20,11 +20,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hilo_protocol.drivers.base import DeviceDriver
+from hilo_protocol.drivers.can import CanExoskeleton
+from hilo_protocol.drivers.sim import SimulatedExoskeleton
 from hilo_protocol.errors import EXIT_STORAGE_ERROR, EXIT_USER_ERROR, StorageError
 from hilo_protocol.recording import Recorder, Recording
 from hilo_protocol.storage.journal import Journal, read_journal
 from hilo_protocol.storage.lock import ParticipantLock
+from tests.can_helpers import can_context, command, fake_context
 from tests.conftest import CLI, Run, cli_command
+from tests.fakes import FakeExoskeleton
 from tests.killing import check_study
 from tests.test_recording import PLAN, STEPS, make_samples
 
@@ -259,6 +264,35 @@ def test_a_refused_second_process_does_not_log_a_start(cli: CLI) -> None:
     assert run.returncode == EXIT_USER_ERROR
     assert "is in use by process" in error_line(run)
     assert "starting day" not in run.stderr, run.stderr
+
+
+# -- never a device fault --------------------------------------------------------------------
+@pytest.mark.parametrize("make", [
+    lambda: FakeExoskeleton(fake_context()),
+    lambda: SimulatedExoskeleton(fake_context(block_s=0.25)),
+    lambda: CanExoskeleton(can_context(block_s=0.25)),
+], ids=["fake", "sim", "can"])
+def test_a_storage_error_during_a_trial_is_the_safe_state_not_a_fault(
+        make: Callable[[], DeviceDriver]) -> None:
+    driver = make()
+    try:
+        driver.start_day(1, None)
+        safe_calls = getattr(driver, "safe_calls", 0)
+
+        def on_block(_block: object) -> None:
+            raise StorageError("/data/S1/recordings/d1-session01.mcap", "no space left on device")
+
+        with pytest.raises(StorageError):
+            driver.run_trial(command(1.0), on_block)
+        assert not driver.faulted and driver.safety.fault is None
+        if isinstance(driver, FakeExoskeleton):
+            assert driver.safe_calls > safe_calls
+        if isinstance(driver, CanExoskeleton):
+            assert driver.firmware is not None and driver.firmware.wait_idle(1.0)
+            assert not driver.firmware.enabled  # disabled: zero torque
+        assert driver.run_trial(command(1.0)).completed  # no re-arm needed
+    finally:
+        driver.close()
 
 
 # -- the writers themselves -------------------------------------------------------------------
