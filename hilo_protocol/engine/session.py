@@ -204,44 +204,65 @@ def run_session(app: AppConfig, observers: list[Observer] | None = None,
     if app.day in prep.progress.days_completed:
         log.info(describe_resume(prep))
         return 0
-    made = prep.folder.create_root()  # the lock file lives there
-    lock = ParticipantLock(prep.folder.root)
+    with _claimed(prep.folder) as claim, _signals_raise():
+        try:
+            session = _connect(app, claim.lock)
+        except SessionInterrupted as stop:
+            log.warning("stopped (%s) before the session started; nothing written",
+                        stop.signal_name)
+            return EXIT_INTERRUPTED
+        if session is None:
+            return 0
+        claim.wrote = True
+        try:
+            return session.open(observers or [], operator or AutoOperator())
+        finally:
+            session.driver.close()
+
+
+@dataclass
+class _Claim:
+    """The participant's lock, and whether the session has written its files yet."""
+
+    lock: ParticipantLock
+    wrote: bool = False
+
+
+@contextmanager
+def _claimed(folder: ParticipantFolder) -> Iterator[_Claim]:
+    """Hold the participant's lock; unless ``wrote`` is set, leave the folder as found."""
+    made = folder.create_root()  # the lock file lives there
+    lock = ParticipantLock(folder.root)
     try:
         lock.acquire()
     except BaseException:
         remove_made(made)
         raise
-    wrote = False
+    claim = _Claim(lock)
     try:
-        with _signals_raise():
-            try:
-                # Checked again under the lock: another process (a duplicate job of a
-                # parallel multirun, or a day=all run between two days) may have run
-                # this day meanwhile.
-                prep = prepare(app)
-                log.info(describe_resume(prep))
-                if app.day in prep.progress.days_completed:
-                    return 0
-                clock: Clock = WallClock() if app.realtime else SimulatedClock()
-                optimizer = restore_optimizer(
-                    optimizer_settings(app),
-                    derive_seed("optimizer", app.protocol.name, app.participant.id),
-                    prep.folder.optimizer_state, prep.progress)
-                driver = _make_driver(app, prep.path, clock)  # a dead device: UserError
-            except SessionInterrupted as stop:
-                log.warning("stopped (%s) before the session started; nothing written",
-                            stop.signal_name)
-                return EXIT_INTERRUPTED
-            wrote = True
-            session = Session(prep, driver, optimizer, clock, lock)
-            try:
-                return session.open(observers or [], operator or AutoOperator())
-            finally:
-                driver.close()
+        yield claim
     finally:
-        lock.release(discard=not wrote)
-        if not wrote:
+        lock.release(discard=not claim.wrote)
+        if not claim.wrote:
             remove_made(made)
+
+
+def _connect(app: AppConfig, lock: ParticipantLock) -> Session | None:
+    """Under the lock: check again, restore the optimiser, connect the device.
+
+    None if the day is complete: another process (a duplicate job of a parallel multirun,
+    or a day=all run between two days) may have run it meanwhile. Writes nothing.
+    """
+    prep = prepare(app)
+    log.info(describe_resume(prep))  # only now: a refused duplicate says nothing of it
+    if app.day in prep.progress.days_completed:
+        return None
+    clock: Clock = WallClock() if app.realtime else SimulatedClock()
+    optimizer = restore_optimizer(
+        optimizer_settings(app), derive_seed("optimizer", app.protocol.name, app.participant.id),
+        prep.folder.optimizer_state, prep.progress)
+    driver = _make_driver(app, prep.path, clock)  # a dead device: UserError
+    return Session(prep, driver, optimizer, clock, lock)
 
 
 @dataclass
