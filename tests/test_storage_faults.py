@@ -140,11 +140,12 @@ def test_a_recording_that_fills_the_disk_stops_safely_and_resumes(
     assert any(True for _ in Recording(first).messages())  # what was written stays readable
 
 
-@pytest.mark.parametrize("leave_kb", [8, 48])
+@pytest.mark.parametrize("leave_kb", [8, 20, 32])
 def test_a_full_disk_without_recording_keeps_the_journal_whole(
         cli: CLI, mount_tmpfs: Callable[[Path, str], Path], reference: bytes,
         leave_kb: int) -> None:
-    """The journal, trials.csv or the optimiser snapshot is the write that fails."""
+    """The write that fails is the journal's (8 kB left), the optimiser snapshot's (20 kB)
+    or trials.csv's (32 kB); whichever it is, the resume ends as an uninterrupted run."""
     mount_tmpfs(cli.data, "4m")
     filler = fill(cli.data, leave_kb * 1024)
     run = cli.run(*DAY1, "record=false")
@@ -307,8 +308,9 @@ def test_a_failed_journal_append_leaves_the_journal_whole_and_refuses_more(
     with pytest.raises(StorageError):  # nothing after a lost event
         journal.append("session_interrupted", day=1)
     journal.close()
-    assert [e["event"] for e in read_journal(where / "journal.jsonl").events] == [
-        "session_started"]
+    found = read_journal(where / "journal.jsonl")
+    assert [e["event"] for e in found.events] == ["session_started"]
+    assert found.torn_tail == b""  # what reached the file of the lost line was cut off
     filler.unlink()
     reopened = Journal(where / "journal.jsonl")
     assert reopened.append("session_interrupted", day=1)["seq"] == 2
