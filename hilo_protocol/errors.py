@@ -26,9 +26,10 @@ class StorageError(Exception):
     permission, a file where a folder should be.
 
     Never a device fault: drivers let it pass (after the safe state) and the session
-    stops at once, keeping everything already durable; the CLI prints the message on
-    one line and exits with :data:`EXIT_STORAGE_ERROR`. Rerunning the same command once
-    the folder is fixed resumes where the session stopped.
+    stops at once, keeping everything already durable; it is reported on one line (the
+    message names the path and the cause) and the process exits with
+    :data:`EXIT_STORAGE_ERROR`. Rerunning the same command once the folder is fixed
+    resumes where the session stopped.
     """
 
     def __init__(self, path: str | Path, cause: str, doing: str = "write") -> None:
@@ -55,14 +56,21 @@ def storage_cause(exc: OSError, path: str | Path | None = None) -> str:
     """
     if exc.errno in (errno.EEXIST, errno.ENOTDIR):
         target = Path(os.fsdecode(exc.filename)) if exc.filename is not None else Path(path or "")
-        in_way = next((p for p in (*reversed(target.parents), target)
-                       if p.exists() and not p.is_dir()), target)
+        in_way = next((p for p in (*reversed(target.parents), target) if _is_file(p)),
+                      target)
         named = in_way != Path(path or "")
         return "a file is where a folder should be" + (f" ({in_way})" if named else "")
     if exc.errno is not None:
         text = os.strerror(exc.errno)
         return text[:1].lower() + text[1:]
     return str(exc) or type(exc).__name__
+
+
+def _is_file(path: Path) -> bool:
+    try:
+        return path.exists() and not path.is_dir()
+    except OSError:
+        return False
 
 
 @contextmanager
