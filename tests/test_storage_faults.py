@@ -140,7 +140,8 @@ def test_a_recording_that_fills_the_disk_stops_safely_and_resumes(
     assert any(True for _ in Recording(first).messages())  # what was written stays readable
 
 
-@pytest.mark.parametrize("leave_kb", [8, 20, 32])
+@pytest.mark.parametrize("leave_kb", [8, pytest.param(20, marks=pytest.mark.slow),
+                                      pytest.param(32, marks=pytest.mark.slow)])
 def test_a_full_disk_without_recording_keeps_the_journal_whole(
         cli: CLI, mount_tmpfs: Callable[[Path, str], Path], reference: bytes,
         leave_kb: int) -> None:
