@@ -125,14 +125,66 @@ def closing_gap_deg(hip_deg: np.ndarray, knee_deg: np.ndarray) -> tuple[float, f
     return float(abs(hip[-1] - hip[0])), float(abs(knee[-1] - knee[0]))
 
 
+#: The smallest range of motion (degrees, max − min over the cycle) a path may have on
+#: each joint (``path.min_range_of_motion_deg``). A cycle in degrees spans far more: the
+#: normative path 42.5° (hip) and 54.9° (knee), the strides of the simulated participants
+#: S1–S6 at least 30.4° and 44.4° (1132 strides, docs/config.md); the same cycle in
+#: radians spans under 1 (any physiological one under 2.6), so 5° tells them apart.
+MIN_RANGE_OF_MOTION_DEG = 5.0
+#: The largest angle (degrees, either sign, either joint) a path may reach
+#: (``path.max_abs_angle_deg``); beyond a half turn an angle is in another unit or wrapped.
+MAX_ABS_ANGLE_DEG = 180.0
+
+
+def check_degrees(where: str, hip_deg: np.ndarray, knee_deg: np.ndarray,
+                  min_range_of_motion_deg: tuple[float, float] = (MIN_RANGE_OF_MOTION_DEG,
+                                                                  MIN_RANGE_OF_MOTION_DEG),
+                  max_abs_angle_deg: float = MAX_ABS_ANGLE_DEG,
+                  question: str = "is the file in radians?") -> None:
+    """Refuse a cycle of angles that cannot be degrees of walking, naming ``where``.
+
+    Each joint must span at least its ``min_range_of_motion_deg`` (hip, knee) — a path
+    in radians spans less than 3 — and no angle may pass ±``max_abs_angle_deg``. The
+    message on too small a range asks ``question`` and suggests the conversion.
+    """
+    for joint, angles, least in (("hip", hip_deg, min_range_of_motion_deg[0]),
+                                 ("knee", knee_deg, min_range_of_motion_deg[1])):
+        angles = np.asarray(angles, dtype=float)
+        span = float(np.ptp(angles))
+        if span < least:
+            raise UserError(
+                f"{where}: {joint} spans {span:.2g}° — {question} multiply by 180/π (a "
+                "walking cycle spans tens of degrees; the least accepted is "
+                f"path.min_range_of_motion_deg.{joint}={least:g}°)")
+        peak = float(np.max(np.abs(angles)))
+        if peak > max_abs_angle_deg:
+            raise UserError(
+                f"{where}: {joint} reaches {peak:.4g}°, beyond ±path.max_abs_angle_deg="
+                f"{max_abs_angle_deg:g}° — give joint angles in degrees (not wrapped to "
+                "0…360°, not in hundredths)")
+
+
+def _first_non_finite(hip: np.ndarray, knee: np.ndarray, hip_column: str,
+                      knee_column: str) -> str | None:
+    for row, (h, k) in enumerate(zip(hip, knee, strict=True), start=2):  # row 1: header
+        for column, value in ((hip_column, h), (knee_column, k)):
+            if not np.isfinite(value):
+                return f"row {row}, column {column!r} is {value}"
+    return None
+
+
 def load_path_csv(path: Path, points: int, hip_column: str = "hip", knee_column: str = "knee",
-                  max_closing_gap_deg: float = MAX_CLOSING_GAP_DEG) -> ReferencePath:
+                  max_closing_gap_deg: float = MAX_CLOSING_GAP_DEG,
+                  min_range_of_motion_deg: tuple[float, float] = (MIN_RANGE_OF_MOTION_DEG,
+                                                                  MIN_RANGE_OF_MOTION_DEG),
+                  max_abs_angle_deg: float = MAX_ABS_ANGLE_DEG) -> ReferencePath:
     """Load a lab's reference path: a CSV with hip and knee angle columns (degrees).
 
     The rows are one closed gait cycle: a gap of up to ``max_closing_gap_deg`` (either
     joint) between the last row and the first is bridged by the path's closing segment;
-    a larger one is refused. Raises :class:`UserError` naming the file and the problem
-    for anything malformed.
+    a larger one is refused. Every angle must be finite and the cycle plausible in
+    degrees (:func:`check_degrees`). Raises :class:`UserError` naming the file and the
+    problem for anything malformed.
     """
     path = Path(path)
     if not path.is_file():
@@ -157,8 +209,12 @@ def load_path_csv(path: Path, points: int, hip_column: str = "hip", knee_column:
         raise UserError(f"reference path {path}: every angle must be a number ({exc})") from None
     if hip.size < 3:
         raise UserError(f"reference path {path}: needs at least 3 rows, found {hip.size}")
-    if not (np.all(np.isfinite(hip)) and np.all(np.isfinite(knee))):
-        raise UserError(f"reference path {path}: angles must be finite numbers")
+    bad = _first_non_finite(hip, knee, hip_column, knee_column)
+    if bad is not None:
+        raise UserError(f"reference path {path}: angles must be finite numbers of degrees, "
+                        f"but {bad}")
+    check_degrees(f"reference path {path}", hip, knee, min_range_of_motion_deg,
+                  max_abs_angle_deg)
     gap_hip, gap_knee = closing_gap_deg(hip, knee)
     if max(gap_hip, gap_knee) > max_closing_gap_deg:
         raise UserError(

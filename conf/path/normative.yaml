@@ -13,6 +13,10 @@ fourier:
     b: [-18.75, 7.00, 4.31, 0.63, 0.73]
 # Number of points the closed path is discretised into (uniform in gait phase).
 points: 1000
+# Plausible degrees (checked before the comfort adjustments): each joint spans at least
+# this much (this path: 42.5° hip, 54.9° knee), no angle passes ±max_abs_angle_deg.
+min_range_of_motion_deg: {hip: 5.0, knee: 5.0}
+max_abs_angle_deg: 180.0
 # Comfort adjustments: angle = scale * angle + offset (degrees), per joint.
 offset_deg: {hip: 0.0, knee: 0.0}
 scale: {hip: 1.0, knee: 1.0}

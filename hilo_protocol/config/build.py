@@ -2,26 +2,36 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
+from hilo_protocol.config.path_file import locate
 from hilo_protocol.config.schema import AppConfig, PathSource, ReferencePathConfig
 from hilo_protocol.controller import ControllerSettings
 from hilo_protocol.cost import CostWeights, Normalisation
 from hilo_protocol.errors import UserError
-from hilo_protocol.reference_path import ReferencePath, load_path_csv, path_from_fourier
+from hilo_protocol.reference_path import (
+    ReferencePath,
+    check_degrees,
+    load_path_csv,
+    path_from_fourier,
+)
 
 
 def build_reference_path(cfg: ReferencePathConfig) -> ReferencePath:
-    """The reference path a config describes, with its comfort adjustments applied."""
+    """The reference path a config describes, with its comfort adjustments applied.
+
+    A relative ``csv_file`` is looked up as :func:`hilo_protocol.config.path_file.locate`
+    does; the source's angles are checked to be plausible degrees before adjustment.
+    """
     if cfg.points < 10:
         raise UserError(f"invalid config: path.points must be ≥ 10, got {cfg.points}")
+    least = (cfg.min_range_of_motion_deg.hip, cfg.min_range_of_motion_deg.knee)
     if cfg.source == PathSource.csv:
         if not cfg.csv_file:
             raise UserError("invalid config: path.csv_file is required when path.source=csv")
-        path = load_path_csv(Path(cfg.csv_file).expanduser(), cfg.points, cfg.hip_column,
-                             cfg.knee_column, cfg.max_closing_gap_deg)
+        path = load_path_csv(locate(cfg.csv_file), cfg.points, cfg.hip_column,
+                             cfg.knee_column, cfg.max_closing_gap_deg, least,
+                             cfg.max_abs_angle_deg)
     else:
         if cfg.fourier is None:
             raise UserError("invalid config: path.fourier is required when path.source=fourier")
@@ -33,6 +43,9 @@ def build_reference_path(cfg: ReferencePathConfig) -> ReferencePath:
         coeffs = {j: {"a0": getattr(cfg.fourier, j).a0, "a": list(getattr(cfg.fourier, j).a),
                       "b": list(getattr(cfg.fourier, j).b)} for j in ("hip", "knee")}
         path = path_from_fourier(coeffs, cfg.points)
+        degrees = np.degrees(path.points)
+        check_degrees("path.fourier", degrees[:, 0], degrees[:, 1], least,
+                      cfg.max_abs_angle_deg, question="are the coefficients in radians?")
     scale = np.array([cfg.scale.hip, cfg.scale.knee])
     offset = np.radians([cfg.offset_deg.hip, cfg.offset_deg.knee])
     if np.array_equal(scale, [1.0, 1.0]) and not offset.any():

@@ -159,8 +159,7 @@ def check_ranges(app: AppConfig) -> None:
     _require(bool(p.id.strip()), "participant.id", "a non-empty id", p.id)
     _require(_finite(p.untrained_stiffness) and p.untrained_stiffness >= 0,
              "participant.untrained_stiffness", "a number ≥ 0 Nm/rad", p.untrained_stiffness)
-    _require(app.path.max_closing_gap_deg >= 0, "path.max_closing_gap_deg", "≥ 0°",
-             app.path.max_closing_gap_deg)
+    _check_path(app)
     _require(c.dead_band_deg >= 0 and _finite(c.dead_band_deg), "controller.dead_band_deg",
              "a number ≥ 0", c.dead_band_deg)
     _require(c.critical_damping >= 0, "controller.critical_damping", "≥ 0", c.critical_damping)
@@ -193,6 +192,17 @@ def check_ranges(app: AppConfig) -> None:
     _check_feedback(app)
     _require(p.untrained_stiffness <= d.limits.max_stiffness, "participant.untrained_stiffness",
              f"≤ device.limits.max_stiffness={d.limits.max_stiffness}", p.untrained_stiffness)
+
+
+def _check_path(app: AppConfig) -> None:
+    pa = app.path
+    _require(pa.max_closing_gap_deg >= 0, "path.max_closing_gap_deg", "≥ 0°",
+             pa.max_closing_gap_deg)
+    for joint in ("hip", "knee"):
+        least = getattr(pa.min_range_of_motion_deg, joint)
+        _require(least >= 0, f"path.min_range_of_motion_deg.{joint}", "≥ 0° (0: no check)",
+                 least)
+    _require(pa.max_abs_angle_deg > 0, "path.max_abs_angle_deg", "> 0°", pa.max_abs_angle_deg)
 
 
 def _check_feedback(app: AppConfig) -> None:

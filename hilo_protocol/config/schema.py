@@ -125,6 +125,10 @@ class ReferencePathConfig:
     # csv: the largest gap (degrees, either joint) between the last and the first row that
     # is bridged; a file whose cycle does not close within it is refused.
     max_closing_gap_deg: float = 10.0
+    # A path must be plausible in degrees: each joint spans at least this much over the
+    # cycle (a path in radians spans < 3), and no angle passes ±max_abs_angle_deg.
+    min_range_of_motion_deg: JointValues = field(default_factory=lambda: JointValues(5.0, 5.0))
+    max_abs_angle_deg: float = 180.0
     offset_deg: JointValues = field(default_factory=JointValues)
     scale: JointValues = field(default_factory=lambda: JointValues(1.0, 1.0))
 

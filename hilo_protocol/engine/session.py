@@ -6,6 +6,7 @@ day prerequisites, drift, lock) is checked before the first byte is written.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -22,6 +23,7 @@ from omegaconf import OmegaConf
 from hilo_protocol import __version__
 from hilo_protocol.clock import Clock, SimulatedClock, WallClock
 from hilo_protocol.config.build import build_controller, build_cost_weights, build_reference_path
+from hilo_protocol.config.path_file import PathFile, journaled_path_file, pin_path_file
 from hilo_protocol.config.schema import AppConfig
 from hilo_protocol.drivers import create_driver, driver_class
 from hilo_protocol.drivers.base import DeviceContext, DeviceLimits
@@ -62,6 +64,7 @@ class Prepared:
     progress: Progress
     settings: dict[str, object]
     drift: list[str]
+    path_file: PathFile | None = None  # the path CSV pinned for the participant's study
 
 
 def optimizer_settings(app: AppConfig) -> OptimizerSettings:
@@ -75,13 +78,23 @@ def optimizer_settings(app: AppConfig) -> OptimizerSettings:
 
 
 def prepare(app: AppConfig) -> Prepared:
-    """Check everything that can be refused, reading but never writing."""
+    """Check everything that can be refused, reading but never writing.
+
+    A path CSV is the file the participant's journal pinned (:mod:`path_file`): the
+    returned ``app`` names it by its absolute path.
+    """
+    folder = ParticipantFolder.of(app.data_dir, app.protocol.name, app.participant.id)
+    events = read_journal(folder.journal).events
+    path_file = pin_path_file(app.path, journaled_path_file(events), app.participant.id,
+                              app.accept_config_change)
+    if path_file is not None:
+        app = dataclasses.replace(app, path=dataclasses.replace(app.path,
+                                                                csv_file=path_file.file))
     path = build_reference_path(app.path)
     driver_class(app.device.driver).check_profile(  # a bad device profile writes nothing
         dict(app.device.options), DeviceLimits.from_config(app.device.limits), app.realtime,
         app.device.rate_hz)
-    folder = ParticipantFolder.of(app.data_dir, app.protocol.name, app.participant.id)
-    progress = progress_from_events(read_journal(folder.journal).events)
+    progress = progress_from_events(events)
     plan = compile_day(app.protocol, app.participant.id, app.day, app.optimizer.popsize)
     for earlier in range(1, app.day):
         if earlier not in progress.days_completed:
@@ -102,7 +115,7 @@ def prepare(app: AppConfig) -> Prepared:
             f"the configuration changed since {app.participant.id}'s first session, which "
             f"changes the optimisation:\n  {lines}\nrerun with the original configuration, "
             "or add accept_config_change=true to continue anyway (it is journaled)")
-    return Prepared(app, folder, path, plan, progress, settings, drift)
+    return Prepared(app, folder, path, plan, progress, settings, drift, path_file)
 
 
 def _make_driver(app: AppConfig, path: ReferencePath, clock: Clock):
@@ -235,7 +248,8 @@ def _run_locked(prep: Prepared, journal: Journal, observers: list[Observer],
         engine.emit("session_started", day=app.day, resumed=progress.sessions > 0,
                     pid=os.getpid(), host=socket.gethostname(), version=__version__,
                     config_file=config_file, settings=prep.settings,
-                    stale_lock=lock.previous_holder, message=describe_resume(prep))
+                    stale_lock=lock.previous_holder, message=describe_resume(prep),
+                    path_file=prep.path_file.journal() if prep.path_file else None)
         if prep.drift:
             engine.emit("config_change_accepted", changes=prep.drift)
         if app.day not in progress.plans:
