@@ -8,6 +8,7 @@ session is written (see :func:`run_session`).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import os
@@ -25,6 +26,7 @@ from omegaconf import OmegaConf
 from hilo_protocol import __version__
 from hilo_protocol.clock import Clock, SimulatedClock, WallClock
 from hilo_protocol.config.build import build_controller, build_cost_weights, build_reference_path
+from hilo_protocol.config.path_file import PathFile, journaled_path_file, pin_path_file
 from hilo_protocol.config.schema import AppConfig
 from hilo_protocol.drivers import create_driver, driver_class
 from hilo_protocol.drivers.base import DeviceContext, DeviceDriver, DeviceLimits
@@ -74,6 +76,7 @@ class Prepared:
     progress: Progress
     settings: dict[str, object]
     drift: list[str]
+    path_file: PathFile | None = None  # the path CSV pinned for the participant's study
 
 
 def optimizer_settings(app: AppConfig) -> OptimizerSettings:
@@ -87,14 +90,23 @@ def optimizer_settings(app: AppConfig) -> OptimizerSettings:
 
 
 def prepare(app: AppConfig) -> Prepared:
-    """Check everything that can be refused, reading but never writing."""
+    """Check everything that can be refused, reading but never writing.
+
+    A path CSV is the file the participant's journal pinned (:mod:`path_file`): the
+    returned ``app`` names it by its absolute path.
+    """
+    folder = ParticipantFolder.of(app.data_dir, app.protocol.name, app.participant.id)
+    events = read_journal(folder.journal).events
+    check_journal_owner(events, app.participant.id, app.protocol.name, folder.journal)
+    path_file = pin_path_file(app.path, journaled_path_file(events), app.participant.id,
+                              app.accept_config_change)
+    if path_file is not None:
+        app = dataclasses.replace(app, path=dataclasses.replace(app.path,
+                                                                csv_file=path_file.file))
     path = build_reference_path(app.path)
     driver_class(app.device.driver).check_profile(  # a bad device profile writes nothing
         dict(app.device.options), DeviceLimits.from_config(app.device.limits), app.realtime,
         app.device.rate_hz)
-    folder = ParticipantFolder.of(app.data_dir, app.protocol.name, app.participant.id)
-    events = read_journal(folder.journal).events
-    check_journal_owner(events, app.participant.id, app.protocol.name, folder.journal)
     progress = progress_from_events(events)
     plan = compile_day(app.protocol, app.participant.id, app.day, app.optimizer.popsize)
     for earlier in range(1, app.day):
@@ -116,7 +128,7 @@ def prepare(app: AppConfig) -> Prepared:
             f"the configuration changed since {app.participant.id}'s first session, which "
             f"changes the optimisation:\n  {lines}\nrerun with the original configuration, "
             "or add accept_config_change=true to continue anyway (it is journaled)")
-    return Prepared(app, folder, path, plan, progress, settings, drift)
+    return Prepared(app, folder, path, plan, progress, settings, drift, path_file)
 
 
 def _make_driver(app: AppConfig, path: ReferencePath, clock: Clock):
@@ -349,7 +361,8 @@ class Session:
             engine.emit("session_started", day=app.day, resumed=progress.sessions > 0,
                         pid=os.getpid(), host=socket.gethostname(), version=__version__,
                         config_file=config_file, settings=prep.settings,
-                        stale_lock=self.lock.previous_holder, message=describe_resume(prep))
+                        stale_lock=self.lock.previous_holder, message=describe_resume(prep),
+                        path_file=prep.path_file.journal() if prep.path_file else None)
             if self.snapshot_rejected is not None:
                 engine.emit("optimizer_state_rejected", reason=self.snapshot_rejected)
             if prep.drift:
