@@ -12,6 +12,9 @@ measured in the same run.
     python bench/bench_optimizers.py --participants 10    # a quicker look
     python bench/bench_optimizers.py --first-seed 51      # another population (V51–V100)
     python bench/bench_optimizers.py --keep out/          # keep the data (default: temp)
+
+:func:`run_population` is the same run for other scripts (bench/regenerate_docs.py
+writes docs/optimizers.md's tables from it).
 """
 
 from __future__ import annotations
@@ -23,7 +26,10 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from hilo_protocol.config.load import load_yaml
 from hilo_protocol.config.schema import ProtocolConfig
@@ -51,6 +57,64 @@ def protocol_seconds(name: str = "paper", popsize: int = 7) -> float:
                for step in compile_day(protocol, "V1", day, popsize).steps)
 
 
+@dataclass
+class Population:
+    """One benchmark run: the ``hilo-rehearse`` report and the run's timings."""
+
+    participants: int
+    first_seed: int
+    optimizers: tuple[str, ...]
+    report: dict[str, Any]  # rehearsal.json
+    printed: str  # what hilo-rehearse printed
+    wall_s: float  # the multirun, all cores
+    score_s: float  # hilo-rehearse
+    real_s: float  # the protocol's real duration of every study
+
+    @property
+    def studies(self) -> int:
+        """Two-day studies run."""
+        return self.participants * len(self.optimizers)
+
+
+def run_population(participants: int = 50, first_seed: int = 1,
+                   optimizers: tuple[str, ...] = OPTIMIZERS, work: Path | None = None,
+                   log: Callable[[str], None] = print) -> Population:
+    """Run the population under every optimiser in ``work`` (a temporary folder, removed,
+    by default) and score it with ``hilo-rehearse``; exits with the failing step's
+    stderr if a run fails."""
+    keep = work is not None
+    folder = work or Path(tempfile.mkdtemp(prefix="hilo-bench-optimizers-"))
+    folder.mkdir(parents=True, exist_ok=True)
+    n = participants
+    command = [*script("hilo-protocol"), "--multirun", "hydra/launcher=joblib",
+               "+participant=virtual",
+               f"participant.seed=range({first_seed},{first_seed + n})",
+               f"optimizer={','.join(optimizers)}", "day=all", "console=plain",
+               "record=false",  # ~65 MB a participant-day otherwise: 30 GB for 250 studies
+               "data_dir=rehearsal/${hydra:runtime.choices.optimizer}"]
+    log(f"{n} participants × {len(optimizers)} optimisers in {folder}")
+    try:
+        t0 = time.monotonic()
+        done = subprocess.run(command, cwd=folder, capture_output=True, text=True,
+                              check=False)
+        wall = time.monotonic() - t0
+        if done.returncode != 0:
+            sys.exit(f"multirun failed ({done.returncode}):\n{done.stderr[-3000:]}")
+        t1 = time.monotonic()
+        scored = subprocess.run([*script("hilo-rehearse"), "rehearsal"], cwd=folder,
+                                capture_output=True, text=True, check=False)
+        score_wall = time.monotonic() - t1
+        if scored.returncode != 0:
+            sys.exit(f"hilo-rehearse failed ({scored.returncode}):\n"
+                     f"{scored.stderr[-3000:]}")
+        report = json.loads((folder / "rehearsal" / "rehearsal.json").read_text())
+    finally:
+        if not keep:
+            shutil.rmtree(folder, ignore_errors=True)
+    return Population(n, first_seed, tuple(optimizers), report, scored.stdout, wall,
+                      score_wall, protocol_seconds() * n * len(optimizers))
+
+
 def main() -> None:
     """Run the population, score it, print the table and the timings."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -61,38 +125,15 @@ def main() -> None:
     ap.add_argument("--optimizers", nargs="+", default=list(OPTIMIZERS))
     ap.add_argument("--keep", type=Path, default=None, help="data folder to keep")
     args = ap.parse_args()
-    work = args.keep or Path(tempfile.mkdtemp(prefix="hilo-bench-optimizers-"))
-    work.mkdir(parents=True, exist_ok=True)
-    n = args.participants
-    command = [*script("hilo-protocol"), "--multirun", "hydra/launcher=joblib",
-               "+participant=virtual",
-               f"participant.seed=range({args.first_seed},{args.first_seed + n})",
-               f"optimizer={','.join(args.optimizers)}", "day=all", "console=plain",
-               "record=false",  # ~65 MB a participant-day otherwise: 30 GB for 250 studies
-               "data_dir=rehearsal/${hydra:runtime.choices.optimizer}"]
-    print(f"{n} participants × {len(args.optimizers)} optimisers in {work}", flush=True)
-    t0 = time.monotonic()
-    done = subprocess.run(command, cwd=work, capture_output=True, text=True, check=False)
-    wall = time.monotonic() - t0
-    if done.returncode != 0:
-        sys.exit(f"multirun failed ({done.returncode}):\n{done.stderr[-3000:]}")
-    real = protocol_seconds() * n * len(args.optimizers)
-    t1 = time.monotonic()
-    scored = subprocess.run([*script("hilo-rehearse"), "rehearsal"], cwd=work,
-                            capture_output=True, text=True, check=False)
-    score_wall = time.monotonic() - t1
-    if scored.returncode != 0:
-        sys.exit(f"hilo-rehearse failed ({scored.returncode}):\n{scored.stderr[-3000:]}")
-    print(scored.stdout, end="")
-    report = json.loads((work / "rehearsal" / "rehearsal.json").read_text())
-    studies = n * len(args.optimizers)
-    print(f"\nmultirun: {studies} two-day studies in {wall:.0f} s wall "
-          f"({wall / studies:.2f} s per study on all cores); real protocol time "
-          f"{real / 3600:.0f} h → speed-up {real / wall:,.0f}× real time (baseline = the "
-          f"protocol's own duration)")
-    print(f"hilo-rehearse: {score_wall:.0f} s ({report['seconds']:.0f} s of true costs)")
-    if args.keep is None:
-        shutil.rmtree(work, ignore_errors=True)
+    run = run_population(args.participants, args.first_seed, tuple(args.optimizers),
+                         args.keep, log=lambda line: print(line, flush=True))
+    print(run.printed, end="")
+    wall = run.wall_s
+    print(f"\nmultirun: {run.studies} two-day studies in {wall:.0f} s wall "
+          f"({wall / run.studies:.2f} s per study on all cores); real protocol time "
+          f"{run.real_s / 3600:.0f} h → speed-up {run.real_s / wall:,.0f}× real time "
+          "(baseline = the protocol's own duration)")
+    print(f"hilo-rehearse: {run.score_s:.0f} s ({run.report['seconds']:.0f} s of true costs)")
 
 
 if __name__ == "__main__":
