@@ -10,14 +10,18 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
-from docs_runs import Runs
 
-from hilo_protocol.analysis.run import optimisation_summary
-from hilo_protocol.analysis.stats import ALPHA, CONTROLLERS, PAIRS
+if TYPE_CHECKING:
+    import pandas as pd
+    from docs_runs import Runs
+
+#: The controllers the ANOVAs compare, and α (as hilo_protocol.analysis.stats).
+CONTROLLERS = ("baseline", "best", "last_mean")
+PAIRS = (("best", "baseline"), ("last_mean", "baseline"), ("best", "last_mean"))
+ALPHA = 0.05
 
 #: The figures docs/analysis.md shows, from the report's figures/ folder.
 FIGURES = ("convergence.png", "validation_by_day.png")
@@ -68,6 +72,10 @@ def study_timing(runs: Runs) -> str:
 
 def optimisation_table(runs: Runs) -> str:
     """Per participant: best point and cost, its validated cost, the last mean."""
+    from hilo_protocol.analysis import stats
+    from hilo_protocol.analysis.run import optimisation_summary
+
+    assert (CONTROLLERS, PAIRS, ALPHA) == (stats.CONTROLLERS, stats.PAIRS, stats.ALPHA)
     summary = optimisation_summary(runs.study.analysis.study)
     rows = ["| participant | best (hip, knee) Nm/rad | best cost (optimisation) "
             "| best, validated on the last day | last mean (hip, knee) |",
@@ -213,6 +221,8 @@ def findings_text(runs: Runs) -> str:
         lines.append(f"On the mean of the days, {SHORT[x]} is cheaper than the baseline for "
                      f"{cheaper} of {len(both)} participants, beyond their noise for "
                      f"{names(beyond)}.")
+    from hilo_protocol.analysis.run import optimisation_summary
+
     s = optimisation_summary(a.study)
     validation = a.study.validation()
     k0 = float(validation[validation["condition"] == "baseline"]["k_knee"].iloc[0])

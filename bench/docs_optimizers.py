@@ -90,51 +90,50 @@ def regret_table(report: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
-def _population_block(runs: Runs, first: int) -> str:
-    run = runs.population(first)
-    participants = run.report["regret"][str(run.report["evaluations"][0])]["participants"]
-    return (f"Population {population_name(first, run.participants)}: {run.participants} "
-            f"virtual participants × {len(run.optimizers)} optimisers, {participants} scored "
-            f"(`--first-seed {first}`).\n\n" + regret_table(run.report))
-
-
-def held_out_table(runs: Runs) -> str:
-    """The held-out population's table (nothing was chosen on it)."""
-    return _population_block(runs, HELD_OUT_SEED)
-
-
-def chosen_table(runs: Runs) -> str:
-    """The default population's table (the surrogate's settings were chosen on it)."""
-    return _population_block(runs, CHOSEN_SEED)
-
-
-def _verdict(report: dict[str, Any], name: str) -> list[str]:
+def _verdict(report: dict[str, Any]) -> list[str]:
+    """Per number of evaluations: the lowest median, and the recommended method against
+    the others shown in the table."""
     recommended = report["recommended"]
+    shown = set(_methods(report))
     out = []
     for n in report["evaluations"]:
-        table = {m: s for m, s in report["regret"][str(n)].items() if m != "participants"}
+        table = {m: s for m, s in report["regret"][str(n)].items()
+                 if m != "participants" and m in shown}
         best = min(table, key=lambda m: table[m]["median"])
-        tests = report["paired_tests"].get(str(n), {})
+        tests = {m: t for m, t in report["paired_tests"].get(str(n), {}).items()
+                 if m in shown}
         beaten = [m for m, t in tests.items() if t["wilcoxon_p_less"] < 0.05]
-        closest = max(tests, key=lambda m: tests[m]["wilcoxon_p_less"]) if tests else None
-        line = (f"- {name}, after {n} evaluations: lowest median regret "
-                f"`{METHODS.get(best, best)}` ({table[best]['median']:.3f}); "
+        line = (f"- After {n} evaluations: the lowest median regret is "
+                f"`{METHODS.get(best, best)}`'s ({table[best]['median']:.3f}); "
                 f"`{METHODS.get(recommended, recommended)}` is better than {len(beaten)} "
-                f"of the {len(tests)} others in the paired test at p < 0.05")
-        if closest is not None:
+                f"of the {len(tests)} others at p < 0.05")
+        if tests:
+            closest = max(tests, key=lambda m: tests[m]["wilcoxon_p_less"])
             line += (f" (the closest: `{METHODS.get(closest, closest)}`, "
                      f"{p_text(tests[closest]['wilcoxon_p_less'])})")
         out.append(line + ".")
     return out
 
 
-def verdict(runs: Runs) -> str:
-    """Which method wins on each population after each number of evaluations."""
-    held = runs.population(HELD_OUT_SEED)
-    chosen = runs.population(CHOSEN_SEED)
-    return "\n".join(
-        _verdict(held.report, population_name(HELD_OUT_SEED, held.participants))
-        + _verdict(chosen.report, population_name(CHOSEN_SEED, chosen.participants)))
+def _population_block(runs: Runs, first: int) -> str:
+    run = runs.population(first)
+    participants = run.report["regret"][str(run.report["evaluations"][0])]["participants"]
+    return "\n".join([
+        f"Population {population_name(first, run.participants)}: {run.participants} "
+        f"virtual participants × {len(run.optimizers)} optimisers, {participants} scored "
+        f"(`--first-seed {first}`).", "", regret_table(run.report), "",
+        *_verdict(run.report)])
+
+
+def held_out_table(runs: Runs) -> str:
+    """The held-out population's table and verdict (nothing was chosen on it)."""
+    return _population_block(runs, HELD_OUT_SEED)
+
+
+def chosen_table(runs: Runs) -> str:
+    """The default population's table and verdict (the surrogate's settings were chosen
+    on it)."""
+    return _population_block(runs, CHOSEN_SEED)
 
 
 def _pct(value: float | None, signed: bool = True) -> str:
@@ -144,20 +143,16 @@ def _pct(value: float | None, signed: bool = True) -> str:
 
 
 def power_table(runs: Runs) -> str:
-    """The validation power of every optimiser's runs, held-out population, and the
-    participants needed for 80 % on both populations."""
+    """The validation power of every optimiser's runs on the held-out population."""
     held = runs.population(HELD_OUT_SEED)
-    chosen = runs.population(CHOSEN_SEED)
     power = held.report["validation_power"]
-    other = chosen.report["validation_power"]
     if not power:
         return "No validation power: no optimiser's runs have two participants validated."
     design = next(iter(power.values()))["design"]
     rows = [f"Validation power of the paper's design ({design['participants']} participants "
             f"× {design['rounds_per_day']} rounds × {design['days']} days, last mean vs "
             f"baseline, α = 0.05/3), population "
-            f"{population_name(HELD_OUT_SEED, held.participants)}; the last column also for "
-            f"{population_name(CHOSEN_SEED, chosen.participants)}:", "",
+            f"{population_name(HELD_OUT_SEED, held.participants)}:", "",
             "| optimiser | power, resampled | power, model | truly better than K0 "
             "| median true benefit | sd between / within participants | rounds a day "
             "for 80 % | participants for 80 % |",
@@ -165,14 +160,12 @@ def power_table(runs: Runs) -> str:
     for label, p in power.items():
         rounds = p["rounds_per_day_for_80"]
         people = p["participants_for_80"]
-        theirs = other.get(label, {}).get("participants_for_80", "—")
         rows.append(
             f"| {OPTIMIZERS.get(label, label)} | {p['empirical_power']:.2f} | "
             f"{p['model_power']:.2f} | {_pct(p['truly_better_share'], signed=False)} | "
             f"{_pct(p['true_relative_benefit_median'])} | {p['between_sd']:.2f} / "
             f"{p['within_sd']:.2f} | {'> 50' if rounds is None else rounds} | "
-            f"{'> 1000' if people is None else people} "
-            f"({'> 1000' if theirs is None else theirs}) |")
+            f"{'> 1000' if people is None else people} |")
     low = all(p["model_power"] < 0.8 for p in power.values())
     better = all((p["truly_better_share"] or 0) > 0.5 for p in power.values())
     if low and better:
@@ -182,13 +175,19 @@ def power_table(runs: Runs) -> str:
     return "\n".join(rows)
 
 
-def timing(runs: Runs) -> str:
-    """How long the benchmark took (measured, not checked)."""
-    parts = []
-    for first in (HELD_OUT_SEED, CHOSEN_SEED):
-        run = runs.population(first)
-        parts.append(f"{population_name(first, run.participants)}: {run.studies} two-day "
-                     f"studies in {run.wall_s:.0f} s wall ({run.real_s / run.wall_s:,.0f}× "
-                     f"real time), then {run.score_s:.0f} s of true costs")
+def _timing(runs: Runs, first: int) -> str:
+    run = runs.population(first)
     return (f"Time, measured by `bench/regenerate_docs.py` ({machine()}; joblib, "
-            f"`record=false`): " + "; ".join(parts) + ".")
+            f"`record=false`): {run.studies} two-day studies in {run.wall_s:.0f} s wall "
+            f"({run.real_s / run.wall_s:,.0f}× real time), then {run.score_s:.0f} s of true "
+            "costs.")
+
+
+def held_out_timing(runs: Runs) -> str:
+    """How long the held-out population took (measured, not checked)."""
+    return _timing(runs, HELD_OUT_SEED)
+
+
+def chosen_timing(runs: Runs) -> str:
+    """How long the default population took (measured, not checked)."""
+    return _timing(runs, CHOSEN_SEED)

@@ -28,10 +28,12 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import bench_optimizers
 import numpy as np
+
+if TYPE_CHECKING:
+    import bench_optimizers
 
 #: The study of docs/analysis.md: its participants and days (one Hydra multirun).
 STUDY_PARTICIPANTS = ("S1", "S2", "S3", "S4", "S5", "S6")
@@ -108,6 +110,8 @@ class Runs:
     @cached_property
     def study(self) -> StudyRun:
         """Run the study of docs/analysis.md in an empty folder and analyse it."""
+        import bench_optimizers
+
         from hilo_protocol.analysis import analyse, load_study, write_report
 
         folder = self.work / "study"
@@ -133,6 +137,8 @@ class Runs:
     # -- the optimiser benchmark ----------------------------------------------------------
     def population(self, first_seed: int) -> bench_optimizers.Population:
         """bench/bench_optimizers.py on V<first_seed> … (``population`` participants)."""
+        import bench_optimizers
+
         if first_seed not in self._populations:
             work = self.work / f"optimizers-{first_seed}"
             self._populations[first_seed] = bench_optimizers.run_population(

@@ -79,11 +79,12 @@ REGISTRY: dict[str, Entry] = {
     # docs/optimizers.md: the benchmark, two populations × 5 optimisers (~15–30 min)
     "optimizers-held-out": Entry(docs_optimizers.held_out_table, OPTIMIZERS,
                                  "benchmark V51–V100"),
+    "optimizers-held-out-timing": Entry(docs_optimizers.held_out_timing, OPTIMIZERS,
+                                        "benchmark V51–V100", checked=False),
     "optimizers-chosen": Entry(docs_optimizers.chosen_table, OPTIMIZERS, "benchmark V1–V50"),
-    "optimizers-verdict": Entry(docs_optimizers.verdict, OPTIMIZERS, "benchmark, both"),
-    "optimizers-power": Entry(docs_optimizers.power_table, OPTIMIZERS, "benchmark, both"),
-    "optimizers-timing": Entry(docs_optimizers.timing, OPTIMIZERS, "benchmark, both",
-                               checked=False),
+    "optimizers-chosen-timing": Entry(docs_optimizers.chosen_timing, OPTIMIZERS,
+                                      "benchmark V1–V50", checked=False),
+    "optimizers-power": Entry(docs_optimizers.power_table, OPTIMIZERS, "benchmark V51–V100"),
     # docs/simulator.md: true optima of S1–S6 (~20 s), speed (~1 min)
     "simulator-optima": Entry(docs_simulator.optima, SIMULATOR, "true costs of S1–S6"),
     "simulator-speed": Entry(docs_simulator.speed, SIMULATOR, "bench_sim, bench_protocol",
@@ -299,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
             if path.read_text(encoding="utf-8") != text:
                 path.write_text(text, encoding="utf-8")
     seconds = time.monotonic() - started
-    for o in differing:
+    for o in differing if not args.printing else []:
         for d in o.differences:
             print(d if d.endswith("\n") else d + "\n", end="")
     verb = "differ from a fresh run" if args.check else "rewritten"
