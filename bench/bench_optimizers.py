@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -69,6 +70,7 @@ class Population:
     wall_s: float  # the multirun, all cores
     score_s: float  # hilo-rehearse
     real_s: float  # the protocol's real duration of every study
+    load: float = float("nan")  # the machine's 1-min load average after the multirun
 
     @property
     def studies(self) -> int:
@@ -98,6 +100,7 @@ def run_population(participants: int = 50, first_seed: int = 1,
         done = subprocess.run(command, cwd=folder, capture_output=True, text=True,
                               check=False)
         wall = time.monotonic() - t0
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
         if done.returncode != 0:
             sys.exit(f"multirun failed ({done.returncode}):\n{done.stderr[-3000:]}")
         t1 = time.monotonic()
@@ -112,7 +115,7 @@ def run_population(participants: int = 50, first_seed: int = 1,
         if not keep:
             shutil.rmtree(folder, ignore_errors=True)
     return Population(n, first_seed, tuple(optimizers), report, scored.stdout, wall,
-                      score_wall, protocol_seconds() * n * len(optimizers))
+                      score_wall, protocol_seconds() * n * len(optimizers), load)
 
 
 def main() -> None:

@@ -177,7 +177,7 @@ def power_table(runs: Runs) -> str:
 
 def _timing(runs: Runs, first: int) -> str:
     run = runs.population(first)
-    return (f"Time, measured by `bench/regenerate_docs.py` ({machine()}; joblib, "
+    return (f"Time, measured by `bench/regenerate_docs.py` ({machine(run.load)}; joblib, "
             f"`record=false`): {run.studies} two-day studies in {run.wall_s:.0f} s wall "
             f"({run.real_s / run.wall_s:,.0f}× real time), then {run.score_s:.0f} s of true "
             "costs.")

@@ -49,9 +49,10 @@ def clean_env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if not k.startswith("HILO_")}
 
 
-def machine() -> str:
-    """Cores and load average, for the line under a measured figure."""
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+def machine(load: float | None = None) -> str:
+    """Cores and load average (default: now), for the line under a measured figure."""
+    if load is None:
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return f"{os.cpu_count()} cores, load average {load:.1f}"
 
 
