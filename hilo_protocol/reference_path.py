@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from hilo_protocol.errors import UserError
+from hilo_protocol.path_tracker import PathTracker
 
 #: Five-harmonic Fourier fit (degrees) of the normative path of Schwartz et al. 2008.
 NORMATIVE_FOURIER: dict[str, dict[str, object]] = {
@@ -67,15 +68,22 @@ class ReferencePath:
         frac = (pos - np.floor(pos))[..., None]
         return self.points[i0] * (1.0 - frac) + self.points[i1] * frac
 
-    def closest_index(self, q: np.ndarray) -> np.ndarray:
-        """Index of the path point geometrically closest to each pose ``q`` (..., 2) [rad]."""
-        q = np.asarray(q, dtype=float)
-        diff = q[..., None, :] - self.points
-        return np.argmin(np.einsum("...mj,...mj->...m", diff, diff), axis=-1)
-
     def closest_point(self, q: np.ndarray) -> np.ndarray:
-        """The point of the path closest to each pose ``q`` (..., 2) [rad]."""
-        return self.points[self.closest_index(q)]
+        """The point of the path closest to each pose ``q`` (..., 2) [rad].
+
+        The closest point of the closed piecewise-linear path, the one tracker of the
+        tool (:mod:`hilo_protocol.path_tracker`).
+        """
+        return self.tracker.closest_point(q)
+
+    def closest_position(self, q: np.ndarray) -> np.ndarray:
+        """Where along the path (in vertices, ``[0, M)``) the closest point of each pose is."""
+        return self.tracker.position(q)
+
+    @property
+    def tracker(self) -> PathTracker:
+        """The path's closest-point search (built once per process)."""
+        return PathTracker.cached(self.points)
 
 
 def path_from_fourier(coefficients: dict[str, dict[str, object]], points: int) -> ReferencePath:

@@ -5,7 +5,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hilo_protocol.controller import assistance_torque, damping, dead_band, saturate
+from hilo_protocol.controller import (
+    ControllerSettings,
+    ControllerState,
+    assistance_torque,
+    damping,
+    dead_band,
+    error_rate_gain,
+    saturate,
+)
 from hilo_protocol.errors import UserError
 from hilo_protocol.reference_path import (
     NORMATIVE_FOURIER,
@@ -46,14 +54,52 @@ def test_normative_path_matches_schwartz_table() -> None:
     assert np.sqrt(np.mean((pts[:, 1] - table_knee) ** 2)) < 0.5
 
 
-def test_closest_point_is_the_nearest_of_all_points() -> None:
+def test_closest_point_is_the_projection_on_the_nearest_segment() -> None:
     path = path_from_fourier(NORMATIVE_FOURIER, 500)
     rng = np.random.default_rng(0)
     poses = path.points[rng.integers(0, 500, 50)] + rng.normal(0, 0.05, (50, 2))
-    idx = path.closest_index(poses)
-    brute = [int(np.argmin(np.linalg.norm(path.points - q, axis=1))) for q in poses]
-    assert idx.tolist() == brute
+    closest = path.closest_point(poses)
+    # brute force: the projection on every segment, the nearest one
+    a = path.points
+    s = np.roll(a, -1, axis=0) - a
+    t = np.clip(np.einsum("nmj,mj->nm", poses[:, None, :] - a, s) / np.sum(s * s, 1), 0, 1)
+    proj = a + t[..., None] * s
+    dist = np.linalg.norm(poses[:, None, :] - proj, axis=-1)
+    np.testing.assert_allclose(np.linalg.norm(poses - closest, axis=1), dist.min(axis=1),
+                               rtol=0, atol=1e-12)
     np.testing.assert_array_equal(path.closest_point(path.points[7]), path.points[7])
+    # between two vertices the reference is on the segment, not on a vertex
+    mid = 0.5 * (path.points[10] + path.points[11])
+    np.testing.assert_allclose(path.closest_point(mid), mid, atol=1e-15)
+    assert path.closest_position(mid) == pytest.approx(10.5)
+
+
+def test_error_rate_gain_by_hand() -> None:
+    tau = 1.0 / (2.0 * np.pi * 8.0)
+    assert error_rate_gain(8.0, 100.0) == pytest.approx(0.01 / (tau + 0.01))
+    assert error_rate_gain(0.0, 100.0) == 1.0  # no filter: the raw backward difference
+
+
+def test_controller_state_by_hand() -> None:
+    settings = ControllerSettings(dead_band_rad=0.01, critical_damping=10.0, torque_limit=40.0,
+                                  error_rate_cutoff_hz=0.0)
+    c = ControllerState(settings, 100.0, np.array([100.0, 400.0]))
+    reference = np.zeros(2)
+    # first sample: Δq = dead band(0 − q); no previous error, so no rate
+    u, e = c.step(np.array([-0.03, 0.005]), reference)
+    np.testing.assert_allclose(e, [0.02, 0.0])
+    np.testing.assert_allclose(u, [100 * 0.02, 0.0])
+    # second: the raw backward difference (no filter), B = 10·√K; the knee saturates
+    u, e = c.step(np.array([-0.031, -0.2]), reference)
+    np.testing.assert_allclose(e, [0.021, 0.19])
+    np.testing.assert_allclose(u, [100 * 0.021 + 100 * (0.021 - 0.02) / 0.01, 40.0])
+    # with the low-pass, the rate moves by α of the raw difference
+    filtered = ControllerState(ControllerSettings(0.01, 10.0, 40.0, 8.0), 100.0,
+                               np.array([100.0, 400.0]))
+    filtered.step(np.array([-0.03, 0.0]), reference)
+    filtered.step(np.array([-0.04, 0.0]), reference)
+    alpha = error_rate_gain(8.0, 100.0)
+    np.testing.assert_allclose(filtered.rate, [alpha * 1.0, 0.0])
 
 
 def test_path_from_samples_drops_repeated_last_row() -> None:

@@ -35,13 +35,25 @@ from hilo_protocol.drivers.base import (
     TrialCommand,
     TrialResult,
 )
-from hilo_protocol.sim.model import SimState, overnight_update, rest_update
-from hilo_protocol.sim.participant import draw_participant
-from hilo_protocol.sim.path_search import PathTables
-from hilo_protocol.sim.trial import TrialSimulation
+from hilo_protocol.errors import UserError
+from hilo_protocol.sim import (
+    PathTables,
+    SimState,
+    TrialSimulation,
+    draw_participant,
+    overnight_update,
+    rest_update,
+)
 
-#: Version of the layout of :meth:`SimulatedExoskeleton.state`.
-STATE_VERSION = 1
+#: Version of :meth:`SimulatedExoskeleton.state`: its layout *and* the model that made it.
+#: 2: one model — the sampled-data controller (filtered error rate, torque held over the
+#: period), the exact closest point of the path, the envelope's torque ramp.
+STATE_VERSION = 2
+#: What changed in each version, for the message that refuses an older journal.
+MODEL_CHANGES = {
+    1: "the simulator's model changed in this release (one sampled-data controller and "
+       "path tracker shared with the CAN driver)",
+}
 
 
 class SimulatedExoskeleton(DeviceDriver):
@@ -62,8 +74,17 @@ class SimulatedExoskeleton(DeviceDriver):
         if state is None:
             self.model_state = SimState(day=day)
             return
-        if state.get("version") != STATE_VERSION:
-            raise ValueError(f"sim driver: unknown state version {state.get('version')!r}")
+        version = state.get("version")
+        if version != STATE_VERSION:
+            change = MODEL_CHANGES.get(version) if isinstance(version, int) else None
+            if change is not None:
+                raise UserError(f"sim driver: this participant's journal was written by an "
+                                f"earlier release (sim state version {version}, now "
+                                f"{STATE_VERSION}): {change}, so the recorded day cannot be "
+                                "resumed bit for bit — finish it with that release or start "
+                                "the participant again in a new data folder")
+            raise UserError(f"sim driver: unknown state version {version!r} in the journal "
+                            f"(this release writes {STATE_VERSION})")
         if int(state["participant_seed"]) != int(self.context.participant_seed):
             raise ValueError(f"sim driver: the recorded state is of participant seed "
                              f"{state['participant_seed']}, not {self.context.participant_seed}")
@@ -91,6 +112,7 @@ class SimulatedExoskeleton(DeviceDriver):
             rate_hz=ctx.rate_hz, trained_index=ctx.trained_index,
             stiffness=np.asarray(command.stiffness, dtype=float), assisted=command.assisted,
             duration_s=command.duration_s, seed=command.seed, state=self.model_state,
+            ramp_s=ctx.limits.ramp_s,
         )
         block_n = max(round(float(ctx.options.get("block_s", 1.0)) * ctx.rate_hz), 1)
         start = ctx.clock.now()

@@ -1,16 +1,27 @@
 """The simulated participant and exoskeleton behind the ``sim`` device driver.
 
-* :mod:`~hilo_protocol.sim.participant` — the virtual person's fixed parameters, drawn
-  from an integer seed.
-* :mod:`~hilo_protocol.sim.model` — the model (read its docstring first) and the state
-  that evolves between trials, rests and days.
-* :mod:`~hilo_protocol.sim.trial` and :mod:`~hilo_protocol.sim.loop` — one trial.
-* :mod:`~hilo_protocol.sim.path_search` — the closest point on the reference path.
-* :mod:`~hilo_protocol.sim.truth` — the expected cost of a stiffness and its optimum.
+The public API (everything outside ``sim/`` imports only these names):
+
+* :class:`TrialSimulation` — one trial of the participant in the exoskeleton: closed loop
+  (:meth:`~TrialSimulation.advance`, the simulator) or open loop, given the torque held
+  over the next sample (:meth:`~TrialSimulation.step`) or block
+  (:meth:`~TrialSimulation.apply`), as the CAN simulated firmware drives it;
+* :class:`PathTables` — the reference path prepared for it;
+* :class:`Participant`, :func:`draw_participant` — the virtual person's fixed parameters;
+* :class:`SimState` and :func:`rest_update`, :func:`overnight_update` — what evolves
+  between trials, rests and days;
+* :func:`expected_cost`, :func:`true_optimum` — the truth of a participant.
+
+Inside: :mod:`~hilo_protocol.sim.model` (the model, read its docstring first),
+:mod:`~hilo_protocol.sim.trial` and :mod:`~hilo_protocol.sim.loop` (one trial; the human
+terms of the compiled loop are in one block there), :mod:`~hilo_protocol.sim.truth`.
 """
 
-from hilo_protocol.sim.model import SimState
+from hilo_protocol.sim.model import SimState, overnight_update, rest_update
 from hilo_protocol.sim.participant import Participant, draw_participant
+from hilo_protocol.sim.path_search import PathTables
+from hilo_protocol.sim.trial import TrialSimulation
 from hilo_protocol.sim.truth import expected_cost, true_optimum
 
-__all__ = ["Participant", "SimState", "draw_participant", "expected_cost", "true_optimum"]
+__all__ = ["Participant", "PathTables", "SimState", "TrialSimulation", "draw_participant",
+           "expected_cost", "overnight_update", "rest_update", "true_optimum"]

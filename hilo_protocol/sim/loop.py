@@ -1,34 +1,53 @@
 """The closed loop of both legs, one sample at a time: a numba-compiled kernel.
 
-The model and the integration scheme are described in :mod:`hilo_protocol.sim.model`.
+The model is described in :mod:`hilo_protocol.sim.model`. Each sample ``n`` is what a
+sampled-data device does, in this order:
+
+1. **measure** the pose ``q_n``;
+2. **the controller** (:mod:`hilo_protocol.controller`, inlined): ``q_ref,n`` = the closest
+   point of the path (:mod:`hilo_protocol.path_tracker`, inlined), ``Δq_n`` = dead band,
+   filtered backward difference, ``u_n = sat(K·Δq_n + B·Δq̇_n)``, times the safety
+   envelope's start-of-trial torque ramp — or, *open loop*, ``u_n`` given by the caller
+   (the CAN firmware applies the torque the host sent);
+3. **the participant** (the block marked "the participant" below: the only human terms
+   of the kernel): one step of ``I·(q̈ − q̈_h) = m·k_h(φ)·(1 + (Δ/Δ_s)²)·Δ − B_h·Δ̇ + u``
+   with ``u_n`` held over the period and the human's own terms implicit (backward Euler,
+   the stiffening linearised at the predictor), giving ``q_{n+1}``;
+4. once per stride, the participant's co-adaptation.
+
 Everything that does not depend on the loop is precomputed by
 :class:`~hilo_protocol.sim.trial.TrialSimulation` (the drive arrays) and by
-:func:`leg_constants`; :func:`advance_legs_python` then runs samples ``n0 .. n1-1`` of
-both legs on plain arrays. It is written in the subset of Python that numba compiles and
-is compiled with ``numba.njit(cache=True)`` (no ``fastmath``: every operation is the
-IEEE-754 one CPython performs, in the same order, so the compiled kernel and the
-pure-Python function give the same samples bit for bit; ``tests/test_sim_kernel.py``).
+:func:`device_constants` / :func:`human_constants`; :func:`advance_legs_python` then runs
+samples ``n0 .. n1-1`` of both legs on plain arrays. It is written in the subset of
+Python that numba compiles and is compiled with ``numba.njit(cache=True)`` (no
+``fastmath``: every operation is the IEEE-754 one CPython performs, in the same order, so
+the compiled kernel and the pure-Python function give the same samples bit for bit;
+``tests/test_sim_kernel.py``; and the inlined tracker and controller give the same bits
+as the shared functions, ``tests/test_one_model.py``).
 
 The compiled kernel is built on first use (numba is imported then, not at import time)
 and cached on disk next to this file, or in numba's user-wide cache when the package
 folder is read-only, or not at all when neither is writable. ``HILO_NO_JIT=1`` in the
 environment (or numba missing) runs :func:`advance_legs_python` instead: the same
-arithmetic, about 30× slower (a whole trial, with its set-up, about 7×).
+arithmetic, much slower.
 
 Array layout of one trial (``n`` samples; ``leg`` first wherever there is one):
 
-* ``path`` (7, M): vertices ``px, py``, segments ``sx, sy``, ``1/|segment|²``, unit
-  tangents ``tx, ty`` (:class:`~hilo_protocol.sim.path_search.PathTables`); ``grid`` the
-  nearest-vertex lookup grid (int64, flattened); ``ints`` = ``[M, grid nx, grid ny,
-  vertices per sample]`` (int64).
-* ``consts`` (2, :data:`N_CONSTS`) float64: :func:`leg_constants` of each leg.
-* ``drive`` (2, 6, n): intention ``qe0, qe1``, mismatch ``mm0, mm1``, human stiffness
-  ``kh0, kh1`` per sample; ``bounds`` (2, B) int64: the first sample of each stride, then
-  at least one value > n (never reached).
+* ``path`` (5, M): vertices ``px, py``, segments ``sx, sy``, ``1/|segment|²``;
+  ``chunks`` (3, C): the tracker's bounding circles ``cx, cy, radius``
+  (:class:`~hilo_protocol.path_tracker.PathTracker`); ``ints`` = ``[M, C, segments per
+  chunk, closed loop (1) or open loop (0)]`` (int64).
+* ``consts`` (2, :data:`N_CONSTS`) float64: :func:`device_constants` then
+  :func:`human_constants` of each leg.
+* ``drive`` (2, 6, n + 1): intention ``qe0, qe1``, mismatch ``mm0, mm1``, human stiffness
+  ``kh0, kh1`` at samples ``0 .. n``; ``bounds`` (2, B) int64: the samples after which a
+  stride ends, then at least one value ≥ n (never reached).
 * ``state`` (2, :data:`STATE_SIZE`) float64, updated in place (layout in
   :class:`~hilo_protocol.sim.trial.TrialSimulation`).
+* ``torque`` (2, 2, n1 − n0) float64: open loop, the torque held after sample ``n0 + k``
+  (leg, joint, k); ignored in closed loop.
 * ``out`` (2, 8, n) float64, written for samples ``n0 .. n1-1``: angle, reference,
-  tracking error and torque, (hip, knee) each.
+  tracking error and torque, (hip, knee) each (open loop: reference and error 0).
 """
 
 from __future__ import annotations
@@ -43,63 +62,67 @@ from typing import Any
 
 import numpy as np
 
+from hilo_protocol.controller import error_rate_gain
+from hilo_protocol.path_tracker import CHUNK_SEGMENTS, PathTracker
 from hilo_protocol.sim.model import COCONTRACTION_TORQUE, FELT_STIFFNESS_STRIDES
 from hilo_protocol.sim.participant import Participant
-from hilo_protocol.sim.path_search import HYSTERESIS_RAD, PathTables
 
 log = logging.getLogger(__name__)
 
 #: Length of a leg's state vector.
-STATE_SIZE = 19
-#: Length of a leg's constants vector (:func:`leg_constants`).
-N_CONSTS = 31
+STATE_SIZE = 22
+#: Lengths of a leg's device and human constants (:func:`device_constants`,
+#: :func:`human_constants`) and of the whole vector.
+N_DEVICE_CONSTS = 8
+N_HUMAN_CONSTS = 18
+N_CONSTS = N_DEVICE_CONSTS + N_HUMAN_CONSTS
 #: Set (to anything but ``""`` or ``"0"``) to run the pure-Python kernel.
 NO_JIT_ENV = "HILO_NO_JIT"
 
 
-def leg_constants(p: Participant, tables: PathTables, stiffness: tuple[float, float],
-                  damping: tuple[float, float], torque_limit: float, dead_band: float,
-                  rate: float) -> np.ndarray:
-    """The loop's constants for one leg, as a float64 vector of :data:`N_CONSTS`.
+def device_constants(stiffness: tuple[float, float], damping: tuple[float, float],
+                     torque_limit: float, dead_band: float, cutoff_hz: float,
+                     ramp_s: float, rate: float) -> list[float]:
+    """The controller's constants for one leg (:data:`N_DEVICE_CONSTS` floats).
 
     ``stiffness`` and ``damping`` are the leg's (hip, knee) gains applied (0 when
-    unassisted), ``rate`` the sample rate in Hz.
+    unassisted; also what the participant feels), ``ramp_s`` the envelope's torque ramp at
+    the trial's start (0: none), ``rate`` the sample rate in Hz.
     """
-    k0, k1 = float(stiffness[0]), float(stiffness[1])
-    hd0 = float(damping[0]) * rate  # B/dt
-    hd1 = float(damping[1]) * rate
+    return [float(stiffness[0]), float(stiffness[1]), float(damping[0]), float(damping[1]),
+            float(torque_limit), float(dead_band), error_rate_gain(cutoff_hz, rate),
+            float(ramp_s)]
+
+
+def human_constants(p: Participant, rate: float) -> list[float]:
+    """The participant's constants for one leg (:data:`N_HUMAN_CONSTS` floats)."""
     bhw0, bhw1 = p.damping
     kc0, kc1 = p.comfort_stiffness
     gtor0, gtor1 = p.guidance_stiffness
-    hyst = HYSTERESIS_RAD
-    return np.array([
-        k0, k1, hd0, hd1,
-        k0 + hd0, k1 + hd1,  # d u / d Δq
-        float(torque_limit), float(dead_band), 1.0 / rate, rate, bhw0, bhw1,
+    return [
+        1.0 / rate, rate, bhw0, bhw1,
         # I/dt² + B_h/dt: the inertial and damping resistance to a pose change in one step
         p.inertia[0] * rate * rate + bhw0 * rate,
         p.inertia[1] * rate * rate + bhw1 * rate,
         1.0 / math.radians(p.stiffening_deg) ** 2,
-        hyst, hyst * hyst,
         p.cocontraction_gain / COCONTRACTION_TORQUE,
         1.0 - math.exp(-1.0 / p.cocontraction_strides),
         p.guidance_max, gtor0, gtor1, kc0, kc1,
         p.discomfort_gain / kc0, p.discomfort_gain / kc1,
         1.0 - math.exp(-1.0 / p.guidance_strides),
         1.0 - math.exp(-1.0 / FELT_STIFFNESS_STRIDES),
-        tables.x0, tables.y0, tables.inv_cell,
-    ], dtype=np.float64)
+    ]
 
 
-def path_ints(p: Participant, tables: PathTables, rate: float) -> np.ndarray:
-    """``[M, grid nx, grid ny, vertices the phase advances per sample]`` (int64)."""
-    size = tables.size
-    adv = min(round(size * (1.0 / rate) / p.stride_time_s), size // 4)
-    return np.array([size, tables.nx, tables.ny, adv], dtype=np.int64)
+def path_ints(tracker: PathTracker, closed_loop: bool = True) -> np.ndarray:
+    """``[M, chunks, segments per chunk, closed loop]`` (int64)."""
+    return np.array([tracker.size, tracker.chunks.shape[1], CHUNK_SEGMENTS,
+                     1 if closed_loop else 0], dtype=np.int64)
 
 
-def advance_legs_python(path: Any, grid: Any, ints: Any, consts: Any, drive: Any,
-                        bounds: Any, state: Any, out: Any, n0: int, n1: int) -> None:
+def advance_legs_python(path: Any, chunks: Any, ints: Any, consts: Any, drive: Any,
+                        bounds: Any, state: Any, torque: Any, out: Any, n0: int,
+                        n1: int) -> None:
     """Simulate samples ``n0 .. n1-1`` of both legs, in place (layout: module docstring).
 
     The pure-Python reference of the compiled kernel (:func:`advance_legs`); any
@@ -110,24 +133,28 @@ def advance_legs_python(path: Any, grid: Any, ints: Any, consts: Any, drive: Any
     sx = path[2]
     sy = path[3]
     inv = path[4]
-    tx = path[5]
-    ty = path[6]
+    cx = chunks[0]
+    cy = chunks[1]
+    cr = chunks[2]
     size = ints[0]
-    gnx = ints[1]
-    gny = ints[2]
-    adv = ints[3]
+    nch = ints[1]
+    cs = ints[2]
+    closed = ints[3] != 0
     sqrt = math.sqrt
     exp = math.exp
+    inf = math.inf
     for leg in range(2):
         c = consts[leg]
+        # the device (controller) ...
         k0 = c[0]
         k1 = c[1]
-        hd0 = c[2]
-        hd1 = c[3]
-        g0 = c[4]
-        g1 = c[5]
-        lim = c[6]
-        rdb = c[7]
+        b0 = c[2]
+        b1 = c[3]
+        lim = c[4]
+        rdb = c[5]
+        alpha = c[6]
+        ramp_s = c[7]
+        # ... and the participant
         dt = c[8]
         rate = c[9]
         bhw0 = c[10]
@@ -135,23 +162,17 @@ def advance_legs_python(path: Any, grid: Any, ints: Any, consts: Any, drive: Any
         ia0 = c[12]
         ia1 = c[13]
         ist2 = c[14]
-        hyst = c[15]
-        hyst2 = c[16]
-        gm = c[17]
-        am = c[18]
-        gmax = c[19]
-        gtor0 = c[20]
-        gtor1 = c[21]
-        kc0 = c[22]
-        kc1 = c[23]
-        ic0 = c[24]
-        ic1 = c[25]
-        ag = c[26]
-        af = c[27]
-        ox = c[28]
-        oy = c[29]
-        icell = c[30]
-        assisted = (k0 > 0.0) or (k1 > 0.0)
+        gm = c[15]
+        am = c[16]
+        gmax = c[17]
+        gtor0 = c[18]
+        gtor1 = c[19]
+        kc0 = c[20]
+        kc1 = c[21]
+        ic0 = c[22]
+        ic1 = c[23]
+        ag = c[24]
+        af = c[25]
         d = drive[leg]
         qe0s = d[0]
         qe1s = d[1]
@@ -169,243 +190,134 @@ def advance_legs_python(path: Any, grid: Any, ints: Any, consts: Any, drive: Any
         o_d1 = o[5]
         o_u0 = o[6]
         o_u1 = o[7]
+        tin = torque[leg]
+        tin0 = tin[0]
+        tin1 = tin[1]
         st = state[leg]
         q0 = st[0]
         q1 = st[1]
         w0 = st[2]
         w1 = st[3]
-        idx = int(st[4])
-        pd0 = st[5]
-        pd1 = st[6]
-        mh = st[7]
-        mk = st[8]
-        gh = st[9]
-        gk = st[10]
-        fh = st[11]
-        fk = st[12]
-        sh = st[13]
-        sk = st[14]
-        cnt = st[15]
-        bi = int(st[16])
-        qp0 = st[17]
-        qp1 = st[18]
+        pd0 = st[4]
+        pd1 = st[5]
+        fr0 = st[6]
+        fr1 = st[7]
+        mh = st[8]
+        mk = st[9]
+        gh = st[10]
+        gk = st[11]
+        fh = st[12]
+        fk = st[13]
+        sh = st[14]
+        sk = st[15]
+        cnt = st[16]
+        bi = int(st[17])
+        qp0 = st[18]
+        qp1 = st[19]
+        elapsed = st[20]
+        started = st[21] != 0.0
         nb = lb[bi]
         for n in range(n0, n1):
-            # the intention (guided part of the mismatch removed); predictor: the pose
-            # moves as intended plus the last velocity deviation
-            i0 = qe0s[n] + gh * mm0s[n]
-            i1 = qe1s[n] + gk * mm1s[n]
-            s0 = q0 + (i0 - qp0) + dt * w0
-            s1 = q1 + (i1 - qp1) + dt * w1
-            qp0 = i0
-            qp1 = i1
-            # closest vertex: follow the local minimum from the previous vertex (descent);
-            # switch to the lookup grid's global candidate when it is closer by more than
-            # the hysteresis margin (no chattering between branches of the path)
-            i = idx + adv  # where the phase says the previous vertex has moved to
-            if i >= size:
-                i -= size
-            ex = s0 - px[i]
-            ey = s1 - py[i]
-            best = ex * ex + ey * ey
-            j = i + 1
-            if j == size:
-                j = 0
-            ex = s0 - px[j]
-            ey = s1 - py[j]
-            dj = ex * ex + ey * ey
-            if dj < best:
-                step = 1
-                i = j
-                best = dj
-            else:
-                step = -1
-            while True:
-                j = i + step
-                if j == size:
-                    j = 0
-                elif j < 0:
-                    j = size - 1
-                ex = s0 - px[j]
-                ey = s1 - py[j]
-                dj = ex * ex + ey * ey
-                if dj < best:
-                    i = j
-                    best = dj
-                else:
-                    break
-            if best > hyst2:  # nothing can be closer by the margin when within it
-                gx = int((s0 - ox) * icell)
-                if gx < 0:
-                    gx = 0
-                elif gx >= gnx:
-                    gx = gnx - 1
-                gy = int((s1 - oy) * icell)
-                if gy < 0:
-                    gy = 0
-                elif gy >= gny:
-                    gy = gny - 1
-                j = grid[gx * gny + gy]
-                ex = s0 - px[j]
-                ey = s1 - py[j]
-                dj = ex * ex + ey * ey
-                if dj < best and sqrt(dj) + hyst < sqrt(best):
-                    i = j
-                    best = dj
-                    for side in range(2):
-                        step = 1 if side == 0 else -1
-                        while True:
-                            j = i + step
-                            if j == size:
-                                j = 0
-                            elif j < 0:
-                                j = size - 1
-                            ex = s0 - px[j]
-                            ey = s1 - py[j]
+            if closed:
+                # -- the tracker: closest point of the path (hilo_protocol.path_tracker) --
+                # the chunk whose centre is nearest first, then every chunk whose bounding
+                # circle is not farther than the best distance so far; ties: lowest segment
+                bc = 0
+                bd = inf
+                for ch in range(nch):
+                    ex = q0 - cx[ch]
+                    ey = q1 - cy[ch]
+                    dj = ex * ex + ey * ey
+                    if dj < bd:
+                        bd = dj
+                        bc = ch
+                best = inf
+                bh = 0
+                r0 = 0.0
+                r1 = 0.0
+                for rnd in range(2):
+                    sb = sqrt(best)
+                    for ch in range(nch):
+                        if rnd == 0:
+                            if ch != bc:
+                                continue
+                        else:
+                            if ch == bc:
+                                continue
+                            ex = q0 - cx[ch]
+                            ey = q1 - cy[ch]
+                            lim2 = sb + cr[ch]
+                            if ex * ex + ey * ey > lim2 * lim2:
+                                continue
+                        h1 = ch * cs + cs
+                        if h1 > size:
+                            h1 = size
+                        for h in range(ch * cs, h1):
+                            t = ((q0 - px[h]) * sx[h] + (q1 - py[h]) * sy[h]) * inv[h]
+                            if t < 0.0:
+                                t = 0.0
+                            elif t > 1.0:
+                                t = 1.0
+                            rx = px[h] + t * sx[h]
+                            ry = py[h] + t * sy[h]
+                            ex = q0 - rx
+                            ey = q1 - ry
                             dj = ex * ex + ey * ey
-                            if dj < best:
-                                i = j
+                            if dj < best or (dj == best and h < bh):
                                 best = dj
-                            else:
-                                break
-            idx = i
-            # projection on the adjacent segments; N = I - t·tᵀ maps a pose change to the
-            # change of the error (N = I where the reference sits on a vertex)
-            h = i - 1 if i > 0 else size - 1
-            if (s0 - px[i]) * sx[i] + (s1 - py[i]) * sy[i] > 0.0:
-                h = i
-            t = ((s0 - px[h]) * sx[h] + (s1 - py[h]) * sy[h]) * inv[h]
-            if 0.0 < t < 1.0:
-                ux = tx[h]
-                uy = ty[h]
+                                bh = h
+                                r0 = rx
+                                r1 = ry
+                # -- the controller (hilo_protocol.controller) --------------------------
+                e = r0 - q0
+                if e > rdb:
+                    d0 = e - rdb
+                elif e < -rdb:
+                    d0 = e + rdb
+                else:
+                    d0 = 0.0
+                e = r1 - q1
+                if e > rdb:
+                    d1 = e - rdb
+                elif e < -rdb:
+                    d1 = e + rdb
+                else:
+                    d1 = 0.0
+                if not started:
+                    pd0 = d0
+                    pd1 = d1
+                    started = True
+                fr0 = fr0 + alpha * ((d0 - pd0) / dt - fr0)
+                fr1 = fr1 + alpha * ((d1 - pd1) / dt - fr1)
+                pd0 = d0
+                pd1 = d1
+                u0 = k0 * d0 + b0 * fr0
+                if u0 > lim:
+                    u0 = lim
+                elif u0 < -lim:
+                    u0 = -lim
+                u1 = k1 * d1 + b1 * fr1
+                if u1 > lim:
+                    u1 = lim
+                elif u1 < -lim:
+                    u1 = -lim
+                # the safety envelope's ramp at the trial's start (DeviceDriver.limit_torque)
+                scale = 1.0
+                if ramp_s > 0.0:
+                    scale = elapsed / ramp_s
+                    if scale > 1.0:
+                        scale = 1.0
+                elapsed += dt
+                u0 = u0 * scale
+                u1 = u1 * scale
             else:
-                t = 0.0 if t <= 0.0 else 1.0
-                ux = 0.0
-                uy = 0.0
-            r0 = px[h] + t * sx[h]
-            r1 = py[h] + t * sy[h]
-            n00 = 1.0 - ux * ux
-            n01 = -ux * uy
-            n11 = 1.0 - uy * uy
-            e0 = r0 - s0
-            e1 = r1 - s1
-            # the participant: stiffness (co-contraction, stiffening), inertia and damping;
-            # the step solves  (I/dt² + B_h/dt + k)·x = k·Δ − B_h·w + u(x)  for the pose
-            # change x
-            h0 = i0 - s0
-            h1 = i1 - s1
-            ke0 = kh0s[n] * mh * (1.0 + h0 * h0 * ist2)
-            ke1 = kh1s[n] * mk * (1.0 + h1 * h1 * ist2)
-            a00 = ke0 + ia0
-            a11 = ke1 + ia1
-            b0 = ke0 * h0 - bhw0 * w0
-            b1 = ke1 * h1 - bhw1 * w1
-            x0 = 0.0
-            x1 = 0.0
-            if assisted:
-                # inside the dead band with no torque before: no torque now if it stays
-                # inside
-                quiet = False
-                if (pd0 == 0.0 and pd1 == 0.0 and -rdb <= e0 <= rdb and -rdb <= e1 <= rdb):
-                    x0 = b0 / a00
-                    x1 = b1 / a11
-                    ne0 = e0 - n00 * x0 - n01 * x1
-                    ne1 = e1 - n01 * x0 - n11 * x1
-                    quiet = -rdb <= ne0 <= rdb and -rdb <= ne1 <= rdb
-                if not quiet:
-                    # dead-band active set at the predictor, then once more at the solution;
-                    # z is the torque's gain on the error beyond the band (0 inside it)
-                    hp0 = hd0 * pd0
-                    hp1 = hd1 * pd1
-                    te0 = e0
-                    te1 = e1
-                    for _ in range(2):
-                        if te0 > rdb:
-                            f0 = e0 - rdb
-                            z0 = g0
-                        elif te0 < -rdb:
-                            f0 = e0 + rdb
-                            z0 = g0
-                        else:
-                            f0 = 0.0
-                            z0 = 0.0
-                        if te1 > rdb:
-                            f1 = e1 - rdb
-                            z1 = g1
-                        elif te1 < -rdb:
-                            f1 = e1 + rdb
-                            z1 = g1
-                        else:
-                            f1 = 0.0
-                            z1 = 0.0
-                        m00 = a00 + z0 * n00
-                        m01 = z0 * n01
-                        m10 = z1 * n01
-                        m11 = a11 + z1 * n11
-                        c0 = b0 - hp0 + z0 * f0
-                        c1 = b1 - hp1 + z1 * f1
-                        det = m00 * m11 - m01 * m10
-                        x0 = (c0 * m11 - m01 * c1) / det
-                        x1 = (m00 * c1 - m10 * c0) / det
-                        # torques of the linearised controller; saturation fixes them
-                        v0 = z0 * (f0 - n00 * x0 - n01 * x1) - hp0
-                        v1 = z1 * (f1 - n01 * x0 - n11 * x1) - hp1
-                        s0a = v0 > lim or v0 < -lim
-                        s1a = v1 > lim or v1 < -lim
-                        if s0a or s1a:
-                            if s0a:
-                                v0 = lim if v0 > 0.0 else -lim
-                                x0 = (b0 + v0) / a00
-                            if s1a:
-                                v1 = lim if v1 > 0.0 else -lim
-                                x1 = (b1 + v1) / a11
-                            if not s1a:
-                                x1 = (c1 - m10 * x0) / m11
-                            elif not s0a:
-                                x0 = (c0 - m01 * x1) / m00
-                        ne0 = e0 - n00 * x0 - n01 * x1
-                        ne1 = e1 - n01 * x0 - n11 * x1
-                        if ((ne0 > rdb or ne0 < -rdb) == (z0 != 0.0)
-                                and (ne1 > rdb or ne1 < -rdb) == (z1 != 0.0)):
-                            break
-                        te0 = ne0
-                        te1 = ne1
-            else:
-                x0 = b0 / a00
-                x1 = b1 / a11
-            q0 = s0 + x0
-            q1 = s1 + x1
-            w0 += x0 * rate
-            w1 += x1 * rate
-            proj = ux * x0 + uy * x1
-            r0 += ux * proj
-            r1 += uy * proj
-            e = r0 - q0
-            if e > rdb:
-                d0 = e - rdb
-            elif e < -rdb:
-                d0 = e + rdb
-            else:
+                # open loop: the torque the caller applies
+                r0 = 0.0
+                r1 = 0.0
                 d0 = 0.0
-            e = r1 - q1
-            if e > rdb:
-                d1 = e - rdb
-            elif e < -rdb:
-                d1 = e + rdb
-            else:
                 d1 = 0.0
-            u0 = k0 * d0 + hd0 * (d0 - pd0)
-            if u0 > lim:
-                u0 = lim
-            elif u0 < -lim:
-                u0 = -lim
-            u1 = k1 * d1 + hd1 * (d1 - pd1)
-            if u1 > lim:
-                u1 = lim
-            elif u1 < -lim:
-                u1 = -lim
-            pd0 = d0
-            pd1 = d1
+                u0 = tin0[n - n0]
+                u1 = tin1[n - n0]
             o_q0[n] = q0
             o_q1[n] = q1
             o_r0[n] = r0
@@ -414,6 +326,28 @@ def advance_legs_python(path: Any, grid: Any, ints: Any, consts: Any, drive: Any
             o_d1[n] = d1
             o_u0[n] = u0
             o_u1[n] = u1
+            # -- the participant: one period with u held -----------------------------------
+            # the intention at the next sample (guided part of the mismatch removed);
+            # predictor: the pose moves as intended plus the last velocity deviation
+            i0 = qe0s[n + 1] + gh * mm0s[n + 1]
+            i1 = qe1s[n + 1] + gk * mm1s[n + 1]
+            s0 = q0 + (i0 - qp0) + dt * w0
+            s1 = q1 + (i1 - qp1) + dt * w1
+            qp0 = i0
+            qp1 = i1
+            # stiffness (co-contraction, stiffening at the predictor), inertia and damping
+            # implicit; the step solves (I/dt² + B_h/dt + k)·x = k·Δ − B_h·w + u for the
+            # pose change x beyond the predictor
+            h0 = i0 - s0
+            h1 = i1 - s1
+            ke0 = kh0s[n + 1] * mh * (1.0 + h0 * h0 * ist2)
+            ke1 = kh1s[n + 1] * mk * (1.0 + h1 * h1 * ist2)
+            x0 = (ke0 * h0 - bhw0 * w0 + u0) / (ke0 + ia0)
+            x1 = (ke1 * h1 - bhw1 * w1 + u1) / (ke1 + ia1)
+            q0 = s0 + x0
+            q1 = s1 + x1
+            w0 += x0 * rate
+            w1 += x1 * rate
             # co-adaptation once per stride
             sh += u0 * u0
             sk += u1 * u1
@@ -438,21 +372,24 @@ def advance_legs_python(path: Any, grid: Any, ints: Any, consts: Any, drive: Any
         st[1] = q1
         st[2] = w0
         st[3] = w1
-        st[4] = float(idx)
-        st[5] = pd0
-        st[6] = pd1
-        st[7] = mh
-        st[8] = mk
-        st[9] = gh
-        st[10] = gk
-        st[11] = fh
-        st[12] = fk
-        st[13] = sh
-        st[14] = sk
-        st[15] = cnt
-        st[16] = float(bi)
-        st[17] = qp0
-        st[18] = qp1
+        st[4] = pd0
+        st[5] = pd1
+        st[6] = fr0
+        st[7] = fr1
+        st[8] = mh
+        st[9] = mk
+        st[10] = gh
+        st[11] = gk
+        st[12] = fh
+        st[13] = fk
+        st[14] = sh
+        st[15] = sk
+        st[16] = cnt
+        st[17] = float(bi)
+        st[18] = qp0
+        st[19] = qp1
+        st[20] = elapsed
+        st[21] = 1.0 if started else 0.0
 
 
 Kernel = Callable[..., None]
@@ -493,21 +430,22 @@ def compiled_kernel() -> Kernel | None:
     return _compiled
 
 
-def advance_legs(path: np.ndarray, grid: np.ndarray, ints: np.ndarray, consts: np.ndarray,
-                 drive: np.ndarray, bounds: np.ndarray, state: np.ndarray, out: np.ndarray,
-                 n0: int, n1: int) -> None:
+def advance_legs(path: np.ndarray, chunks: np.ndarray, ints: np.ndarray,
+                 consts: np.ndarray, drive: np.ndarray, bounds: np.ndarray, state: np.ndarray,
+                 torque: np.ndarray, out: np.ndarray, n0: int, n1: int) -> None:
     """The compiled kernel on arrays (float64 / int64, C-contiguous; layout: module
     docstring); falls back to :func:`advance_legs_python` without numba."""
     global compile_seconds, loaded_from_cache
     kernel = compiled_kernel()
     if kernel is None:
-        advance_legs_python(path, grid, ints, consts, drive, bounds, state, out, n0, n1)
+        advance_legs_python(path, chunks, ints, consts, drive, bounds, state, torque, out, n0,
+                            n1)
         return
     if compile_seconds is None:
         start = time.perf_counter()
-        kernel(path, grid, ints, consts, drive, bounds, state, out, n0, n1)
+        kernel(path, chunks, ints, consts, drive, bounds, state, torque, out, n0, n1)
         compile_seconds = time.perf_counter() - start
         stats = getattr(kernel, "stats", None)
         loaded_from_cache = bool(stats is not None and stats.cache_hits)
         return
-    kernel(path, grid, ints, consts, drive, bounds, state, out, n0, n1)
+    kernel(path, chunks, ints, consts, drive, bounds, state, torque, out, n0, n1)

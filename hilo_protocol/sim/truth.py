@@ -78,6 +78,7 @@ def expected_cost(participant_seed: int, stiffness: Sequence[float], context: De
             torque_limit=min(context.controller.torque_limit, context.limits.max_torque),
             rate_hz=context.rate_hz, trained_index=leg, stiffness=k, assisted=assisted,
             duration_s=duration_s, seed=seed + i, state=start,
+            ramp_s=context.limits.ramp_s,
         )
         samples = sim.run()
         keep = kept_samples(samples.time_s, discard_s)
