@@ -61,7 +61,6 @@ options:
   deadline_s: null           # real time: a sample's frames wait this long for each other (null: half a period)
   lockstep_wait_s: 0.02      # lock-step: how long to wait for a lost frame before going on
   error_frame_limit: 20      # more error frames than this within 1 s → fault
-  error_rate_cutoff_hz: 8.0  # low-pass of the error rate in B·Δq̇ (stability at 100 Hz)
   block_s: 1.0               # samples reach the engine (console, recorder) in blocks this long
   simulated_firmware:
     enabled: true            # false for real hardware (then realtime=true is required)

@@ -29,6 +29,7 @@ projections per pose.
 from __future__ import annotations
 
 import hashlib
+import math
 
 import numpy as np
 
@@ -36,6 +37,9 @@ import numpy as np
 CHUNK_SEGMENTS = 32
 #: Added to every chunk's bounding radius (radians): far above rounding, far below a pose.
 RADIUS_SLACK_RAD = 1e-9
+#: Up to this many poses at once are searched one by one on Python floats (a host loop's
+#: sample); more are searched vectorised. Both give the same bits.
+FEW_POSES = 8
 
 
 class PathTracker:
@@ -71,6 +75,7 @@ class PathTracker:
             chunks[:, c] = centre[0], centre[1], radius * (1.0 + 1e-12) + RADIUS_SLACK_RAD
         self.chunks = np.ascontiguousarray(chunks, dtype=np.float64)
         self.chunks.flags.writeable = False
+        self._lists = (self.segments.tolist(), self.chunks.tolist())
 
     @classmethod
     def cached(cls, points: np.ndarray) -> PathTracker:
@@ -91,8 +96,58 @@ class PathTracker:
         q = np.asarray(q, dtype=np.float64)
         shape = q.shape[:-1]
         flat = q.reshape(-1, 2)
-        point, seg, t = _closest_many(self.segments, self.chunks, flat)
+        if flat.shape[0] <= FEW_POSES:  # a host loop's sample: plain floats are faster
+            rows = [self._closest_one(x, y) for x, y in flat.tolist()]
+            point = np.array([[r[0], r[1]] for r in rows]).reshape(-1, 2)
+            seg = np.array([r[2] for r in rows], dtype=np.int64)
+            t = np.array([r[3] for r in rows], dtype=np.float64)
+        else:
+            point, seg, t = _closest_many(self.segments, self.chunks, flat)
         return point.reshape(*shape, 2), seg.reshape(shape), t.reshape(shape)
+
+    def _closest_one(self, q0: float, q1: float) -> tuple[float, float, int, float]:
+        """One pose, on Python floats: the compiled loop's search, statement by statement."""
+        (px, py, sx, sy, inv), (cx, cy, cr) = self._lists
+        size = self.size
+        nch = len(cx)
+        bc = 0
+        bd = math.inf
+        for ch in range(nch):
+            ex = q0 - cx[ch]
+            ey = q1 - cy[ch]
+            dj = ex * ex + ey * ey
+            if dj < bd:
+                bd = dj
+                bc = ch
+        best = math.inf
+        bh = 0
+        bt = 0.0
+        r0 = r1 = 0.0
+        order = [bc] + [ch for ch in range(nch) if ch != bc]
+        sb = math.inf
+        for ch in order:
+            if ch != bc:
+                ex = q0 - cx[ch]
+                ey = q1 - cy[ch]
+                lim = sb + cr[ch]
+                if ex * ex + ey * ey > lim * lim:
+                    continue
+            for h in range(ch * CHUNK_SEGMENTS, min(ch * CHUNK_SEGMENTS + CHUNK_SEGMENTS, size)):
+                t = ((q0 - px[h]) * sx[h] + (q1 - py[h]) * sy[h]) * inv[h]
+                if t < 0.0:
+                    t = 0.0
+                elif t > 1.0:
+                    t = 1.0
+                rx = px[h] + t * sx[h]
+                ry = py[h] + t * sy[h]
+                ex = q0 - rx
+                ey = q1 - ry
+                dj = ex * ex + ey * ey
+                if dj < best or (dj == best and h < bh):
+                    best, bh, bt, r0, r1 = dj, h, t, rx, ry
+            if ch == bc:
+                sb = math.sqrt(best)
+        return r0, r1, bh, bt
 
     def closest_point(self, q: np.ndarray) -> np.ndarray:
         """The closest point of the path to each pose ``q`` (..., 2) [rad]."""

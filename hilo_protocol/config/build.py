@@ -47,6 +47,7 @@ def build_controller(app: AppConfig) -> ControllerSettings:
         dead_band_rad=float(np.radians(c.dead_band_deg)),
         critical_damping=c.critical_damping,
         torque_limit=min(c.torque_limit_nm, app.device.limits.max_torque_nm),
+        error_rate_cutoff_hz=float(c.error_rate_cutoff_hz),
     )
 
 

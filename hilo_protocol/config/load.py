@@ -91,6 +91,10 @@ def check_ranges(app: AppConfig) -> None:
              "a number ≥ 0", c.dead_band_deg)
     _require(c.critical_damping >= 0, "controller.critical_damping", "≥ 0", c.critical_damping)
     _require(c.torque_limit_nm > 0, "controller.torque_limit_nm", "> 0", c.torque_limit_nm)
+    _require(_finite(c.error_rate_cutoff_hz) and 0 <= c.error_rate_cutoff_hz <= d.rate_hz / 2,
+             "controller.error_rate_cutoff_hz",
+             f"between 0 (no filter) and half the device rate ({d.rate_hz / 2:g} Hz)",
+             c.error_rate_cutoff_hz)
     _require(0 <= c.baseline_stiffness <= d.limits.max_stiffness, "controller.baseline_stiffness",
              f"within [0, device.limits.max_stiffness={d.limits.max_stiffness}]",
              c.baseline_stiffness)

@@ -134,6 +134,7 @@ class ControllerConfig:
     critical_damping: float = 10.0
     torque_limit_nm: float = 40.0
     baseline_stiffness: float = 200.0  # K0, Nm/rad
+    error_rate_cutoff_hz: float = 8.0  # low-pass of the error rate Δq̇ (0: unfiltered)
 
 
 @dataclass

@@ -5,8 +5,9 @@
 * :mod:`~hilo_protocol.drivers.can.control` — the host's path controller, per sample.
 * :mod:`~hilo_protocol.drivers.can.loop` — the host control loop (the bus thread).
 * :mod:`~hilo_protocol.drivers.can.driver` — :class:`CanExoskeleton`, ``driver: can``.
-* :mod:`~hilo_protocol.drivers.can.firmware` and :mod:`~hilo_protocol.drivers.can.plant` —
-  the simulated device node and the virtual participant's legs inside it.
+* :mod:`~hilo_protocol.drivers.can.firmware` — the simulated device node, with the
+  simulator's virtual participant (:class:`hilo_protocol.sim.TrialSimulation`, open loop)
+  inside it.
 """
 
 from hilo_protocol.drivers.can.driver import CanExoskeleton

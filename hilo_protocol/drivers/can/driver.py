@@ -32,13 +32,17 @@ from hilo_protocol.drivers.base import (
     TrialCommand,
     TrialResult,
 )
-from hilo_protocol.drivers.can.control import HostController, PathProjector
+from hilo_protocol.drivers.can.control import HostController
 from hilo_protocol.drivers.can.firmware import SimulatedFirmware
 from hilo_protocol.drivers.can.layout import Layout
 from hilo_protocol.drivers.can.loop import HostLoop, TrialRun
 from hilo_protocol.drivers.can.options import CanOptions, parse_options
 from hilo_protocol.drivers.safety import Fault, FaultKind, SafetyState
 from hilo_protocol.errors import DeviceFault, UserError
+
+#: The simulated firmware's participant model, journaled with its state: 2 = the
+#: simulator's own model (hilo_protocol.sim), driven open loop.
+FIRMWARE_MODEL_VERSION = 2
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +78,6 @@ class CanExoskeleton(DeviceDriver):
         self.options: CanOptions = parse_options(context.options, context.rate_hz)
         self.layout = Layout(self.options, context.limits)
         self.lockstep = self.options.lockstep(context.realtime)
-        self.projector = PathProjector(context.reference_path)
         self._send_lock = threading.RLock()
         self.bus = self._open_bus()
         self._firmware_bus: can.BusABC | None = None
@@ -116,7 +119,7 @@ class CanExoskeleton(DeviceDriver):
         self.firmware = SimulatedFirmware(
             self.layout, self._firmware_bus, participant_seed=ctx.participant_seed,
             path=ctx.reference_path, trained_index=ctx.trained_index, rate_hz=ctx.rate_hz,
-            dead_band_rad=ctx.controller.dead_band_rad, max_torque=ctx.limits.max_torque,
+            max_torque=ctx.limits.max_torque,
             lockstep=self.lockstep, options=o.simulated_firmware,
             heartbeat_period_s=o.heartbeat_period_s)
         self.firmware.start()
@@ -173,15 +176,14 @@ class CanExoskeleton(DeviceDriver):
         ctx = self.context
         n = max(round(command.duration_s * ctx.rate_hz), 0)
         k = command.stiffness if command.assisted else np.zeros((2, 2))
-        controller = HostController(ctx.reference_path, ctx.controller, ctx.rate_hz, k,
-                                    self.options.error_rate_cutoff_hz, self.projector)
+        controller = HostController(ctx.reference_path, ctx.controller, ctx.rate_hz, k)
         run = TrialRun(n, controller, ctx.trained_index, ctx.rate_hz,
                        self.layout.counter_modulus)
         run.enabled_seen = not self.layout.joint_state.has("enabled")  # status bits count
         if n == 0:
             run.finish(True)
         if self.firmware is not None:
-            self.firmware.prepare_trial(command.seed)
+            self.firmware.prepare_trial(command.seed, command.duration_s, k)
         block_n = max(round(self.options.block_s * ctx.rate_hz), 1)
         watchdog = self.watchdog
         assert watchdog is not None
@@ -269,12 +271,22 @@ class CanExoskeleton(DeviceDriver):
 
     def _start_day(self, day: int, state: dict[str, Any] | None) -> None:
         if self.firmware is not None:
-            self.firmware.start_day(day, (state or {}).get("firmware"))
+            recorded = (state or {}).get("firmware")
+            version = (state or {}).get("firmware_model", 1)
+            if recorded and version != FIRMWARE_MODEL_VERSION:
+                raise UserError(f"{self.name} driver: this participant's journal holds the "
+                                f"simulated firmware's participant of an earlier release (model "
+                                f"{version}, now {FIRMWARE_MODEL_VERSION}): the virtual "
+                                "participant is now the simulator's own model, so the day "
+                                "cannot be resumed — finish it with that release or start "
+                                "the participant again in a new data folder")
+            self.firmware.start_day(day, recorded)
 
     def _state(self) -> dict[str, Any]:
         if self.firmware is None:
             return {}
-        return {"firmware": self.firmware.model_state.to_dict()}
+        return {"firmware": self.firmware.model_state.to_dict(),
+                "firmware_model": FIRMWARE_MODEL_VERSION}
 
     def _rest(self, duration_s: float) -> None:
         if self.firmware is not None:

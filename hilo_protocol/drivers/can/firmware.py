@@ -3,8 +3,13 @@
 It answers like a device of the generic layout (docs/can.md): joint-state frames every
 period (real time) or on each ``Sync`` (lock-step), its heartbeat, latched faults with a
 ``Fault`` frame, its own command timeout and host-heartbeat timeout, and the emergency
-stop. The human inside is :class:`~hilo_protocol.drivers.can.plant.VirtualLegs`, driven
-by the torque the host sent.
+stop. The human inside is the simulator's own participant model
+(:class:`hilo_protocol.sim.TrialSimulation`, driven open loop): each period it holds the
+torque the host sent, as a torque-controlled joint does with a command, and the
+participant advances one sample — the very arithmetic of ``device=sim``. What the
+simulator knows and a bus does not carry (the walk's random seed, its planned duration,
+and the stiffness the participant feels) comes through :meth:`SimulatedFirmware.prepare_trial`,
+a simulator's side channel. Past the planned duration the participant stands still.
 
 For rehearsing failures it injects faults (:class:`FirmwareFaults`): frames it sends
 lost, duplicated or delayed, frames it receives lost, silence after a while, error
@@ -26,13 +31,20 @@ import numpy as np
 
 from hilo_protocol.drivers.can.layout import DEVICE_STATES, Layout
 from hilo_protocol.drivers.can.options import FirmwareFaults, FirmwareOptions
-from hilo_protocol.drivers.can.plant import VirtualLegs
 from hilo_protocol.reference_path import ReferencePath
-from hilo_protocol.sim.model import SimState, overnight_update, rest_update
-from hilo_protocol.sim.participant import draw_participant
+from hilo_protocol.sim import (
+    PathTables,
+    SimState,
+    TrialSimulation,
+    draw_participant,
+    overnight_update,
+    rest_update,
+)
 
 log = logging.getLogger(__name__)
 
+#: Planned duration (s) of a walk the host did not announce with ``prepare_trial``.
+DEFAULT_WALK_S = 60.0
 #: Fault codes the firmware latches (the generic layout's ``Fault.Code``).
 COMMAND_TIMEOUT, HOST_HEARTBEAT_TIMEOUT, OVER_TORQUE, EMERGENCY_STOP = 1, 2, 4, 5
 _STATE_CODES = {v: k for k, v in DEVICE_STATES.items()}
@@ -42,16 +54,16 @@ class SimulatedFirmware:
     """The device side of the bus; a thread of its own (:meth:`start`, :meth:`stop`)."""
 
     def __init__(self, layout: Layout, bus: can.BusABC, *, participant_seed: int,
-                 path: ReferencePath, trained_index: int, rate_hz: float, dead_band_rad: float,
-                 max_torque: float, lockstep: bool, options: FirmwareOptions,
+                 path: ReferencePath, trained_index: int, rate_hz: float, max_torque: float,
+                 lockstep: bool, options: FirmwareOptions,
                  heartbeat_period_s: float) -> None:
         self.layout = layout
         self.bus = bus
         self.participant = draw_participant(participant_seed)
         self.path = path
+        self.tables = PathTables.cached(path)
         self.trained = trained_index
         self.rate = float(rate_hz)
-        self.dead_band = dead_band_rad
         self.max_torque = max_torque
         self.lockstep = lockstep
         self.options = options
@@ -74,8 +86,8 @@ class SimulatedFirmware:
         self.applied = np.zeros((2, 2))
         self.velocity = np.zeros((2, 2))
         self.angle = np.stack([path.at_phase(np.array([0.0, 0.5]))[i] for i in (0, 1)])
-        self.legs: VirtualLegs | None = None
-        self._seed: int | None = None
+        self.legs: TrialSimulation | None = None
+        self._prepared: TrialSimulation | None = None
         self._walks = 0
         self.stats = dict.fromkeys(("commands", "stale_commands", "over_limit", "sent",
                                     "dropped", "duplicated", "delayed", "dropped_received",
@@ -93,7 +105,8 @@ class SimulatedFirmware:
 
     # -- life and the operator's side -------------------------------------------------
     def start(self) -> None:
-        """Start answering."""
+        """Start answering (the participant's compiled model is loaded first)."""
+        self._walk(0, 2.0 / self.rate, np.zeros((2, 2))).step(np.zeros((2, 2)))
         self.thread.start()
 
     def stop(self) -> None:
@@ -102,9 +115,19 @@ class SimulatedFirmware:
         if self.thread.is_alive():
             self.thread.join(timeout=1.0)
 
-    def prepare_trial(self, seed: int) -> None:
-        """The randomness of the next walk (a simulator's side channel, not a frame)."""
-        self._seed = int(seed)
+    def prepare_trial(self, seed: int, duration_s: float = DEFAULT_WALK_S,
+                      stiffness: np.ndarray | None = None) -> None:
+        """The next walk's randomness, planned duration and the stiffness (2, 2) the
+        participant feels (a simulator's side channel, not a frame)."""
+        felt = np.zeros((2, 2)) if stiffness is None else np.asarray(stiffness, dtype=float)
+        with self._lock:
+            # built here, on the caller's thread: the device answers its enable at once
+            self._prepared = self._walk(int(seed), float(duration_s), felt)
+
+    def _walk(self, seed: int, duration_s: float, felt: np.ndarray) -> TrialSimulation:
+        return TrialSimulation(self.participant, self.tables, None, self.max_torque, self.rate,
+                               self.trained, felt.reshape(2, 2), True, duration_s, seed,
+                               self.model_state)
 
     def wait_idle(self, timeout: float = 1.0) -> bool:
         """Wait until the device has processed a disable (its walk's state is final)."""
@@ -230,12 +253,12 @@ class SimulatedFirmware:
             self._idle.clear()
             self.last_command_tick[:] = self.tick_count
             self.last_host_heartbeat = time.perf_counter()
-            seed = self._seed if self._seed is not None else hash(
-                (self.participant.seed, self._walks)) & 0x7FFFFFFF
-            self._seed = None
-            self.legs = VirtualLegs(self.participant, self.path, self.trained, self.rate,
-                                    self.model_state, seed, self.dead_band)
-            self.angle = np.array(self.legs.q)
+            legs, self._prepared = self._prepared, None
+            if legs is None:  # not announced: a walk of DEFAULT_WALK_S, no felt stiffness
+                seed = hash((self.participant.seed, self._walks)) & 0x7FFFFFFF
+                legs = self._walk(seed, DEFAULT_WALK_S, np.zeros((2, 2)))
+            self.legs = legs
+            self.angle = self.legs.pose
         if self.lockstep:
             self._send_states()
 
@@ -271,7 +294,9 @@ class SimulatedFirmware:
                 torque = np.clip(self.command, -self.max_torque, self.max_torque)
         self.applied = torque.reshape(2, 2)
         if self.legs is not None and self.enabled:
-            self.angle, self.velocity = self.legs.step(self.applied)
+            before = self.angle
+            self.angle = self.legs.step(self.applied)
+            self.velocity = (self.angle - before) * self.rate
         self.counter = (self.counter + 1) % self.modulus
         self._send_states()
         f = self.faults

@@ -123,7 +123,6 @@ class CanOptions:
     deadline_s: float | None = None  # None: half a period
     lockstep_wait_s: float = 0.02
     error_frame_limit: int = 20  # error frames within one second → bus error fault
-    error_rate_cutoff_hz: float = 8.0
     block_s: float = 1.0
     simulated_firmware: FirmwareOptions = field(default_factory=FirmwareOptions)
 
@@ -266,6 +265,9 @@ def _firmware(value: Any) -> FirmwareOptions:
 def parse_options(options: dict[str, Any], rate_hz: float) -> CanOptions:
     """Check ``device.options`` of a CAN profile and return them as :class:`CanOptions`."""
     given = copy.deepcopy(dict(options))
+    if "error_rate_cutoff_hz" in given:
+        raise UserError("device.options.error_rate_cutoff_hz: moved to "
+                        "controller.error_rate_cutoff_hz (one controller for every device)")
     _known("", given, {f.name for f in fields(CanOptions)})
     d = CanOptions()
     get = given.get
@@ -302,8 +304,6 @@ def parse_options(options: dict[str, Any], rate_hz: float) -> CanOptions:
         lockstep_wait_s=_number("lockstep_wait_s", get("lockstep_wait_s", 0.02), 1e-4, 1.0),
         error_frame_limit=int(_number("error_frame_limit", get("error_frame_limit", 20), 1,
                                       1e6, integer=True)),
-        error_rate_cutoff_hz=_number("error_rate_cutoff_hz", get("error_rate_cutoff_hz", 8.0),
-                                     0.0, rate_hz / 2),
         block_s=_number("block_s", get("block_s", 1.0), period, 60.0),
         simulated_firmware=_firmware(get("simulated_firmware", {})),
     )

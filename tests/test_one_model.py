@@ -1,0 +1,210 @@
+"""One model, one tracker, one controller: the simulator and the CAN device agree.
+
+* the compiled loop's inlined tracker and controller give the bits of the shared
+  functions (:mod:`hilo_protocol.path_tracker`, :mod:`hilo_protocol.controller`, the
+  safety envelope's ramp) on the same poses;
+* the open-loop plant API, fed the closed loop's torques, walks the closed loop's poses;
+* ``device=sim`` and ``device=exo_h3`` (simulated firmware, lock-step) give the same trial
+  costs, and the same first generation of a quick day from the command line;
+* the default error-rate filter keeps the loop stable at ``K = 400`` for the lightest limbs.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hilo_protocol.controller import ControllerSettings, ControllerState
+from hilo_protocol.cost import CostWeights, kept_samples, trial_cost
+from hilo_protocol.drivers.base import DeviceDriver, DeviceLimits, TrialCommand
+from hilo_protocol.drivers.can import CanExoskeleton
+from hilo_protocol.drivers.safety import SafetyEnvelope
+from hilo_protocol.drivers.sim import STATE_VERSION, SimulatedExoskeleton
+from hilo_protocol.errors import UserError
+from hilo_protocol.reference_path import NORMATIVE_FOURIER, path_from_fourier
+from hilo_protocol.sim import PathTables, SimState, TrialSimulation, draw_participant
+from tests.can_helpers import can_context
+from tests.conftest import CLI
+
+PATH = path_from_fourier(NORMATIVE_FOURIER, 1000)
+TABLES = PathTables.cached(PATH)
+CONTROLLER = ControllerSettings(dead_band_rad=math.radians(1.0), critical_damping=10.0,
+                                torque_limit=40.0)
+
+
+def closed_loop(stiffness: np.ndarray, *, seed: int = 1, ramp_s: float = 1.0,
+                limit: float = 40.0, controller: ControllerSettings = CONTROLLER,
+                duration_s: float = 10.0, jit: bool = True) -> TrialSimulation:
+    sim = TrialSimulation(draw_participant(seed), TABLES, controller, limit, 100.0, 0,
+                          stiffness, True, duration_s, 5, SimState(), ramp_s=ramp_s, jit=jit)
+    sim.run()
+    return sim
+
+
+@pytest.mark.parametrize("case", [
+    {"stiffness": [[200.0, 300.0], [50.0, 50.0]]},
+    {"stiffness": [[400.0, 400.0], [400.0, 0.0]], "limit": 6.0},  # saturating
+    {"stiffness": [[120.0, 0.0], [0.0, 260.0]], "ramp_s": 0.0, "seed": 4},
+    {"stiffness": [[350.0, 150.0], [80.0, 80.0]], "seed": 3,
+     "controller": dataclasses.replace(CONTROLLER, error_rate_cutoff_hz=0.0)},  # unfiltered
+])
+def test_the_kernels_tracker_and_controller_are_the_shared_functions(case: dict) -> None:
+    kwargs = {k: v for k, v in case.items() if k != "stiffness"}
+    k = np.array(case["stiffness"])
+    sim = closed_loop(k, **kwargs)
+    samples = sim._block(0, sim.n)
+    # the same poses through the shared tracker, controller and the envelope's ramp
+    reference = PATH.closest_point(samples.angle)
+    np.testing.assert_array_equal(samples.reference, reference)
+    limits = DeviceLimits(max_stiffness=400.0, max_torque=kwargs.get("limit", 40.0),
+                          ramp_s=kwargs.get("ramp_s", 1.0))
+    envelope = SafetyEnvelope(limits, lambda fault: None)
+    envelope.begin_trial()
+    controller = ControllerState(kwargs.get("controller", CONTROLLER), 100.0, k,
+                                 torque_limit=kwargs.get("limit", 40.0))
+    for n in range(sim.n):
+        torque, error = controller.step(samples.angle[n], reference[n])
+        np.testing.assert_array_equal(samples.tracking_error[n], error)
+        np.testing.assert_array_equal(samples.torque[n], envelope.limit_torque(torque, 0.01))
+    assert np.abs(samples.torque).max() > 0.0
+    if "limit" in kwargs:
+        assert np.mean(np.abs(samples.torque) == kwargs["limit"]) > 0.05
+
+
+def test_the_closed_loop_is_the_open_loop_plant_fed_its_torques() -> None:
+    k = np.array([[300.0, 250.0], [50.0, 50.0]])
+    closed = closed_loop(k)
+    samples = closed._block(0, closed.n)
+    open_ = TrialSimulation(draw_participant(1), TABLES, None, 40.0, 100.0, 0, k, True,
+                            10.0, 5, SimState())
+    np.testing.assert_array_equal(open_.pose, samples.angle[0])
+    angles = [open_.pose]
+    for n in range(closed.n):
+        angles.append(open_.step(samples.torque[n]))
+    np.testing.assert_array_equal(np.array(angles[:-1]), samples.angle)
+    assert open_.finish().to_dict() == closed.final_state.to_dict()  # type: ignore[union-attr]
+    # a block at once is the same as sample by sample, also in pure Python
+    block = TrialSimulation(draw_participant(1), TABLES, None, 40.0, 100.0, 0, k, True,
+                            10.0, 5, SimState(), jit=False)
+    np.testing.assert_array_equal(block.apply(samples.torque).angle, samples.angle)
+    # past the planned walk the participant stands still
+    np.testing.assert_array_equal(open_.step(np.full((2, 2), 40.0)), angles[-1])
+
+
+@pytest.mark.parametrize("human", [
+    {"stiffness": (60.0, 60.0), "swing_factor": (0.5, 0.3), "damping": (2.0, 0.5)},  # weakest
+    {"stiffness": (150.0, 110.0), "swing_factor": (0.8, 0.6), "damping": (6.0, 2.0)},  # stiffest
+])
+def test_the_default_filter_keeps_the_lightest_limbs_stable_at_400(human: dict) -> None:
+    """The lightest limbs of the population at K = 400, in the linear regime: no dead band,
+    no torque limit, a participant walking exactly on the path, started 1e-4 rad off it.
+    With the default low-pass the torque stays small; with a raw backward difference, or a
+    cutoff well above the default, the sampled loop is unstable (torques of 10³ Nm)."""
+    p = dataclasses.replace(draw_participant(1), inertia=(0.9, 0.25), mismatch_deg=0.0,
+                            stride_sd_deg=0.0, **human)
+    k = np.full((2, 2), 400.0)
+
+    def peak_torque(cutoff_hz: float) -> float:
+        controller = ControllerSettings(0.0, 10.0, 1e9, cutoff_hz)
+        sim = TrialSimulation(p, TABLES, controller, 1e9, 100.0, 0, k, True, 3.0, 5,
+                              SimState())
+        sim.leg_state[:, 0] -= 1e-4
+        sim.leg_state[:, 1] += 1e-4
+        return float(np.abs(sim.run().torque[100:]).max())
+
+    assert peak_torque(CONTROLLER.error_rate_cutoff_hz) < 20.0
+    assert peak_torque(0.0) > 500.0
+    assert peak_torque(16.0) > 500.0
+
+
+# -- the simulator and the CAN device --------------------------------------------------------
+WEIGHTS = CostWeights()
+
+
+def _cost(driver: DeviceDriver, k: np.ndarray, duration_s: float, seed: int) -> float:
+    driver.start_day(1, None)
+    result = driver.run_trial(TrialCommand("t", duration_s, k, True, seed))
+    assert result.completed, result.fault
+    s = result.samples
+    keep = kept_samples(s.time_s, 1.0)
+    return trial_cost(s.torque[keep][:, 0, :], s.tracking_error[keep][:, 0, :], k.ravel(),
+                      WEIGHTS).total
+
+
+def _agreement(points: list[tuple[float, float]], duration_s: float) -> list[float]:
+    context = can_context(seed=1)
+    can = CanExoskeleton(context)
+    sim = SimulatedExoskeleton(dataclasses.replace(context, options={}))
+    try:
+        out = []
+        for i, (hip, knee) in enumerate(points):
+            k = np.array([[hip, knee], [50.0, 50.0]])
+            a, b = _cost(can, k, duration_s, 100 + i), _cost(sim, k, duration_s, 100 + i)
+            out.append(abs(a - b) / b)
+        return out
+    finally:
+        can.close()
+        sim.close()
+
+
+def test_sim_and_can_give_the_same_trial_costs() -> None:
+    """The few corners of the box; the slow test below covers 21 points."""
+    errors = _agreement([(0.0, 0.0), (400.0, 400.0), (200.0, 100.0)], 3.0)
+    assert max(errors) < 0.01, errors
+
+
+@pytest.mark.slow
+def test_sim_and_can_give_the_same_trial_costs_over_the_box() -> None:
+    rng = np.random.default_rng(13)
+    points = [(0.0, 0.0), (400.0, 400.0), (0.0, 400.0), (400.0, 0.0), (200.0, 200.0)]
+    points += [(float(h), float(k)) for h, k in rng.uniform(0.0, 400.0, (16, 2))]
+    errors = _agreement(points, 8.0)
+    assert len(points) >= 20 and max(errors) < 0.01, errors
+
+
+def _first_generation(cli: CLI, device: str, *extra: str) -> list[float]:
+    run = cli.run("+participant=S1", f"device={device}", "protocol=quick",
+                  "protocol.sequence=[familiarisation,optimisation]",
+                  "protocol.optimisation.bouts_per_day=1", *extra,
+                  f"data_dir={cli.data / device}")
+    assert run.returncode == 0, run.stderr[-2000:]
+    table = cli.data / device / "quick" / "S1" / "trials.csv"
+    with Path(table).open() as fh:
+        rows = [r for r in csv.DictReader(fh) if r["generation"] == "1"]
+    assert len(rows) >= 4
+    return [float(r["cost"]) for r in rows]
+
+
+SHORT = ["protocol.familiarisation.duration_s=4", "protocol.optimisation.trial_s=3",
+         "protocol.optimisation.discard_s=1"]
+
+
+@pytest.mark.slow
+def test_a_first_generation_is_the_same_on_sim_and_can(cli: CLI) -> None:
+    sim = np.array(_first_generation(cli, "sim", *SHORT))
+    can = np.array(_first_generation(cli, "exo_h3", *SHORT))
+    assert np.all(np.abs(can - sim) / sim < 0.01), (sim, can)
+
+
+@pytest.mark.slow
+def test_a_first_generation_of_a_quick_day_is_the_same_on_sim_and_can(cli: CLI) -> None:
+    sim = np.array(_first_generation(cli, "sim"))
+    can = np.array(_first_generation(cli, "exo_h3"))
+    assert np.all(np.abs(can - sim) / sim < 0.01), (sim, can)
+
+
+# -- journals of the previous model ----------------------------------------------------------
+def test_a_journal_of_the_previous_model_is_refused_in_one_line() -> None:
+    context = dataclasses.replace(can_context(seed=1), options={})
+    driver = SimulatedExoskeleton(context)
+    old = {"version": STATE_VERSION - 1, "participant_seed": 1, "model": SimState().to_dict()}
+    with pytest.raises(UserError) as info:
+        driver.start_day(1, old)
+    message = str(info.value)
+    assert "\n" not in message and "model changed" in message
+    driver.start_day(1, driver.state())  # the current release's state resumes
