@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from hilo_protocol.clock import Clock
-from hilo_protocol.controller import ControllerSettings
+from hilo_protocol.controller import ControllerSettings, damping
 from hilo_protocol.drivers.safety import (
     Fault,
     FaultKind,
@@ -372,7 +372,7 @@ class DeviceDriver(ABC):
 
     def _partial(self, command: TrialCommand, seen: list[SampleBlock]) -> TrialResult:
         k = command.stiffness if command.assisted else np.zeros((2, 2))
-        b = self.context.controller.critical_damping * np.sqrt(np.maximum(k, 0.0))
+        b = damping(k, self.context.controller.critical_damping)
         return TrialResult(SampleBlock.concatenate(seen), k.copy(), b, completed=False)
 
     def _finish(self, result: TrialResult) -> TrialResult:

@@ -18,16 +18,18 @@ joint, at the device rate ``dt = 1/rate_hz``:
   a saturated device from dragging the participant far from their intention. The
   participant never corrects on the path error itself (they cannot see it; such a
   correction makes ``K → 0`` optimal, SIMULATION.md caution 2).
-* **Exoskeleton.** The paper's path controller: reference point = closest point of the
-  path (:mod:`hilo_protocol.sim.path_search`), ``Δq`` = dead band of ``q_ref − q`` per
-  joint, ``u = K·Δq + B·(Δq_n − Δq_{n−1})/dt``, ``B = c_cr·√K``, saturated at the torque
-  limit. A trial with ``assisted = False`` applies no torque at all.
-* **Integration.** Backward (implicit) Euler, linearised once per sample around a
-  predictor (path projection and dead-band set taken at the predictor, re-solved once if
-  the set changed at the solution). ``B = 10·√K`` reaches 200 N·m·s/rad, and an explicit
-  100 Hz loop on a 0.3–1.5 kg·m² limb is unstable for ``B·dt/I > 2``; the implicit step
-  is what a device whose impedance loop runs faster than the 100 Hz host loop does. The
-  recorded torque is Eq. 4 evaluated on the recorded errors.
+* **Exoskeleton.** The one sampled-data path controller of every device
+  (:mod:`hilo_protocol.controller`): at each sample, from the measured pose, reference
+  point = closest point of the path (:mod:`hilo_protocol.path_tracker`), ``Δq`` = dead
+  band of ``q_ref − q`` per joint, ``Δq̇`` = backward difference through a first-order
+  low-pass at ``error_rate_cutoff_hz``, ``u = K·Δq + B·Δq̇``, ``B = c_cr·√K``, saturated
+  at the torque limit and scaled by the safety envelope's start-of-trial ramp; the
+  torque is held over the period (zero-order hold). A trial with ``assisted = False``
+  applies no torque at all.
+* **Integration.** Per sample, the human's own terms implicitly (backward Euler, the
+  stiffening linearised at a predictor that moves as intended) with the device's torque
+  held — what a torque-controlled joint does with the host's command. The recorded
+  torque is the torque applied over the period after the sample.
 * **Co-adaptation, once per stride of each leg and joint.** The felt stiffness follows
   the joint's stiffness over :data:`FELT_STIFFNESS_STRIDES` (0 when unassisted); the
   guidance ``g → 1 − g_max·(1 − exp(−K_felt/K_g))`` over ``guidance_strides`` — the
