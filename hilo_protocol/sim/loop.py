@@ -70,7 +70,7 @@ from hilo_protocol.sim.participant import Participant
 log = logging.getLogger(__name__)
 
 #: Length of a leg's state vector.
-STATE_SIZE = 22
+STATE_SIZE = 23
 #: Lengths of a leg's device and human constants (:func:`device_constants`,
 #: :func:`human_constants`) and of the whole vector.
 N_DEVICE_CONSTS = 8
@@ -216,58 +216,53 @@ def advance_legs_python(path: Any, chunks: Any, ints: Any, consts: Any, drive: A
         qp1 = st[19]
         elapsed = st[20]
         started = st[21] != 0.0
+        pc = int(st[22])
         nb = lb[bi]
         for n in range(n0, n1):
             if closed:
                 # -- the tracker: closest point of the path (hilo_protocol.path_tracker) --
-                # the chunk whose centre is nearest first, then every chunk whose bounding
-                # circle is not farther than the best distance so far; ties: lowest segment
-                bc = 0
-                bd = inf
-                for ch in range(nch):
-                    ex = q0 - cx[ch]
-                    ey = q1 - cy[ch]
-                    dj = ex * ex + ey * ey
-                    if dj < bd:
-                        bd = dj
-                        bc = ch
+                # the previous sample's chunk first (only the order of the search: the
+                # answer is the same), then every chunk whose bounding circle is not
+                # farther than the best distance so far; ties: lowest segment
+                bc = pc
                 best = inf
                 bh = 0
                 r0 = 0.0
                 r1 = 0.0
-                for rnd in range(2):
+                sb = inf
+                for k in range(nch + 1):
+                    if k == 0:
+                        ch = bc
+                    else:
+                        ch = k - 1
+                        if ch == bc:
+                            continue
+                        ex = q0 - cx[ch]
+                        ey = q1 - cy[ch]
+                        lim2 = sb + cr[ch]
+                        if ex * ex + ey * ey > lim2 * lim2:
+                            continue
+                    h1 = ch * cs + cs
+                    if h1 > size:
+                        h1 = size
+                    for h in range(ch * cs, h1):
+                        t = ((q0 - px[h]) * sx[h] + (q1 - py[h]) * sy[h]) * inv[h]
+                        if t < 0.0:
+                            t = 0.0
+                        elif t > 1.0:
+                            t = 1.0
+                        rx = px[h] + t * sx[h]
+                        ry = py[h] + t * sy[h]
+                        ex = q0 - rx
+                        ey = q1 - ry
+                        dj = ex * ex + ey * ey
+                        if dj < best or (dj == best and h < bh):
+                            best = dj
+                            bh = h
+                            r0 = rx
+                            r1 = ry
                     sb = sqrt(best)
-                    for ch in range(nch):
-                        if rnd == 0:
-                            if ch != bc:
-                                continue
-                        else:
-                            if ch == bc:
-                                continue
-                            ex = q0 - cx[ch]
-                            ey = q1 - cy[ch]
-                            lim2 = sb + cr[ch]
-                            if ex * ex + ey * ey > lim2 * lim2:
-                                continue
-                        h1 = ch * cs + cs
-                        if h1 > size:
-                            h1 = size
-                        for h in range(ch * cs, h1):
-                            t = ((q0 - px[h]) * sx[h] + (q1 - py[h]) * sy[h]) * inv[h]
-                            if t < 0.0:
-                                t = 0.0
-                            elif t > 1.0:
-                                t = 1.0
-                            rx = px[h] + t * sx[h]
-                            ry = py[h] + t * sy[h]
-                            ex = q0 - rx
-                            ey = q1 - ry
-                            dj = ex * ex + ey * ey
-                            if dj < best or (dj == best and h < bh):
-                                best = dj
-                                bh = h
-                                r0 = rx
-                                r1 = ry
+                pc = bh // cs
                 # -- the controller (hilo_protocol.controller) --------------------------
                 e = r0 - q0
                 if e > rdb:
@@ -390,6 +385,7 @@ def advance_legs_python(path: Any, chunks: Any, ints: Any, consts: Any, drive: A
         st[19] = qp1
         st[20] = elapsed
         st[21] = 1.0 if started else 0.0
+        st[22] = float(pc)
 
 
 Kernel = Callable[..., None]

@@ -151,11 +151,11 @@ class TrialSimulation:
             # [q0, q1, w0, w1 (velocity − intended), Δq0, Δq1 (previous sample), Δq̇0,
             #  Δq̇1 (filtered), m_hip, m_knee, g_hip, g_knee, K_felt hip, knee, Σu² hip,
             #  knee, samples in the stride, stride-boundary index, intention at the current
-            #  sample (2), ramp time elapsed, controller started]
+            #  sample (2), ramp time elapsed, controller started, the tracker's last chunk]
             self.leg_state[leg] = [
                 q[0], q[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                 *state.cocontraction[leg], *state.guidance[leg], *state.felt_stiffness[leg],
-                0.0, 0.0, 0.0, 0.0, q[0], q[1], 0.0, 0.0,
+                0.0, 0.0, 0.0, 0.0, q[0], q[1], 0.0, 0.0, 0.0,
             ]
         # stride boundaries of both legs, padded with a sample that never comes
         width = max(len(b) for b in bounds) + 1
