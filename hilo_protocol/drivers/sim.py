@@ -80,9 +80,9 @@ class SimulatedExoskeleton(DeviceDriver):
             if change is not None:
                 raise UserError(f"sim driver: this participant's journal was written by an "
                                 f"earlier release (sim state version {version}, now "
-                                f"{STATE_VERSION}): {change}, so the recorded day cannot be "
-                                "resumed bit for bit — finish it with that release or start "
-                                "the participant again in a new data folder")
+                                f"{STATE_VERSION}): {change}, so the participant's recorded "
+                                "state cannot carry over — finish the study with that release "
+                                "or start the participant again in a new data folder")
             raise UserError(f"sim driver: unknown state version {version!r} in the journal "
                             f"(this release writes {STATE_VERSION})")
         if int(state["participant_seed"]) != int(self.context.participant_seed):

@@ -277,9 +277,10 @@ class CanExoskeleton(DeviceDriver):
                 raise UserError(f"{self.name} driver: this participant's journal holds the "
                                 f"simulated firmware's participant of an earlier release (model "
                                 f"{version}, now {FIRMWARE_MODEL_VERSION}): the virtual "
-                                "participant is now the simulator's own model, so the day "
-                                "cannot be resumed — finish it with that release or start "
-                                "the participant again in a new data folder")
+                                "participant is now the simulator's own model, so its "
+                                "recorded state cannot carry over — finish the study with "
+                                "that release or start the participant again in a new data "
+                                "folder")
             self.firmware.start_day(day, recorded)
 
     def _state(self) -> dict[str, Any]:
