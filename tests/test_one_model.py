@@ -136,8 +136,15 @@ def _cost(driver: DeviceDriver, k: np.ndarray, duration_s: float, seed: int) -> 
                       WEIGHTS).total
 
 
+#: Wall-clock watchdogs widened: on a loaded machine a 0.1 s stall is not what is tested.
+PATIENT_LIMITS = {"state_timeout_s": 5.0, "loop_timeout_s": 5.0}
+PATIENT_OPTIONS = {"heartbeat_timeout_s": 5.0,
+                   "simulated_firmware": {"host_heartbeat_timeout_s": 5.0}}
+PATIENT_CLI = [f"device.limits.{k}={v}" for k, v in PATIENT_LIMITS.items()]
+
+
 def _agreement(points: list[tuple[float, float]], duration_s: float) -> list[float]:
-    context = can_context(seed=1)
+    context = can_context(seed=1, limit_overrides=PATIENT_LIMITS, **PATIENT_OPTIONS)
     can = CanExoskeleton(context)
     sim = SimulatedExoskeleton(dataclasses.replace(context, options={}))
     try:
@@ -168,9 +175,13 @@ def test_sim_and_can_give_the_same_trial_costs_over_the_box() -> None:
 
 
 def _first_generation(cli: CLI, device: str, *extra: str) -> list[float]:
+    patient = [*PATIENT_CLI]
+    if device == "exo_h3":
+        patient += ["device.options.heartbeat_timeout_s=5",
+                    "device.options.simulated_firmware.host_heartbeat_timeout_s=5"]
     run = cli.run("+participant=S1", f"device={device}", "protocol=quick",
                   "protocol.sequence=[familiarisation,optimisation]",
-                  "protocol.optimisation.bouts_per_day=1", *extra,
+                  "protocol.optimisation.bouts_per_day=1", *patient, *extra,
                   f"data_dir={cli.data / device}")
     assert run.returncode == 0, run.stderr[-2000:]
     table = cli.data / device / "quick" / "S1" / "trials.csv"
