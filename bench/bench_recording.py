@@ -73,9 +73,7 @@ def simulator(path: ReferencePath) -> tuple[str, Simulate]:
             driver.run_trial(TrialCommand(step.id, step.duration_s, k, True, 7), on_block)
 
         return "drivers.sim", run_driver
-    from hilo_protocol.sim.model import PathTables, SimState
-    from hilo_protocol.sim.participant import draw_participant
-    from hilo_protocol.sim.trial import TrialSimulation
+    from hilo_protocol.sim import PathTables, SimState, TrialSimulation, draw_participant
 
     tables, person = PathTables(path), draw_participant(1)
 

@@ -30,9 +30,7 @@ from hilo_protocol.controller import ControllerSettings
 from hilo_protocol.drivers.base import DeviceContext, DeviceLimits, TrialCommand
 from hilo_protocol.drivers.sim import SimulatedExoskeleton
 from hilo_protocol.reference_path import NORMATIVE_FOURIER, path_from_fourier
-from hilo_protocol.sim import SimState, draw_participant, loop
-from hilo_protocol.sim.path_search import PathTables
-from hilo_protocol.sim.trial import TrialSimulation
+from hilo_protocol.sim import PathTables, SimState, TrialSimulation, draw_participant, loop
 
 PROTOCOL_SAMPLES = 950_000
 #: A fresh process's first trial: prints the kernel's first-call seconds and cache use.
@@ -40,9 +38,7 @@ FIRST_CALL = """
 import numpy as np
 from hilo_protocol.controller import ControllerSettings
 from hilo_protocol.reference_path import NORMATIVE_FOURIER, path_from_fourier
-from hilo_protocol.sim import SimState, draw_participant, loop
-from hilo_protocol.sim.path_search import PathTables
-from hilo_protocol.sim.trial import TrialSimulation
+from hilo_protocol.sim import PathTables, SimState, TrialSimulation, draw_participant, loop
 tables = PathTables(path_from_fourier(NORMATIVE_FOURIER, 1000))
 controller = ControllerSettings(dead_band_rad=0.0175, critical_damping=10.0, torque_limit=40.0)
 TrialSimulation(draw_participant(1), tables, controller, 40.0, 100.0, 1,

@@ -26,7 +26,7 @@ from hilo_protocol.config.build import build_controller, build_cost_weights, bui
 from hilo_protocol.config.schema import AppConfig
 from hilo_protocol.drivers.base import DeviceContext, DeviceLimits
 from hilo_protocol.rehearse.runs import Run
-from hilo_protocol.sim.truth import expected_cost, true_optimum
+from hilo_protocol.sim import expected_cost, true_optimum
 
 __all__ = ["BASELINE", "TruthTable", "participant_truth", "recommendations", "truth_context"]
 
