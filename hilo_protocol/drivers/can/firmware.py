@@ -120,9 +120,11 @@ class SimulatedFirmware:
         """The next walk's randomness, planned duration and the stiffness (2, 2) the
         participant feels (a simulator's side channel, not a frame)."""
         felt = np.zeros((2, 2)) if stiffness is None else np.asarray(stiffness, dtype=float)
+        # built here, on the caller's thread (between walks: the state is final), so the
+        # device answers its enable at once
+        walk = self._walk(int(seed), float(duration_s), felt)
         with self._lock:
-            # built here, on the caller's thread: the device answers its enable at once
-            self._prepared = self._walk(int(seed), float(duration_s), felt)
+            self._prepared = walk
 
     def _walk(self, seed: int, duration_s: float, felt: np.ndarray) -> TrialSimulation:
         return TrialSimulation(self.participant, self.tables, None, self.max_torque, self.rate,
