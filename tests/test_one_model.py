@@ -219,3 +219,15 @@ def test_a_journal_of_the_previous_model_is_refused_in_one_line() -> None:
     message = str(info.value)
     assert "\n" not in message and "model changed" in message
     driver.start_day(1, driver.state())  # the current release's state resumes
+
+
+def test_a_can_journal_of_the_former_firmware_participant_is_refused_in_one_line() -> None:
+    driver = CanExoskeleton(can_context(seed=1))
+    try:
+        with pytest.raises(UserError) as info:
+            driver.start_day(1, {"firmware": SimState().to_dict()})  # no firmware_model
+        assert "\n" not in str(info.value) and "earlier release" in str(info.value)
+        driver.start_day(1, driver.state())  # the current release's state resumes
+        assert driver.state()["firmware_model"] == 2
+    finally:
+        driver.close()
