@@ -50,6 +50,7 @@ from hilo_protocol.errors import (
     EXIT_USER_ERROR,
     UserError,
 )
+from hilo_protocol.extras import require_extra
 from hilo_protocol.resources import conf_dir, devices_dir, protocols_dir
 from hilo_protocol.storage.lock import ParticipantLocked
 
@@ -162,11 +163,25 @@ def _run_day(app: AppConfig, console: str) -> int:
         return _run_plain(app, observers)
 
 
+def check_extras(app: AppConfig) -> None:
+    """Raise :class:`MissingExtra` if the run needs an optional part of the install."""
+    needs = _OPTIMIZER_EXTRAS.get(app.optimizer.name)
+    if needs is not None:
+        require_extra(needs[0], f"optimizer={app.optimizer.name}", modules=needs[1])
+
+
+#: Optimisers that need an extra: name → (extra, modules).
+_OPTIMIZER_EXTRAS = {"tpe": ("rehearse", ("optuna",))}
+#: Hydra launchers that need an extra (``hydra/launcher=NAME``): name → extra.
+_LAUNCHER_EXTRAS = {"slurm": "slurm", "submitit_slurm": "slurm", "submitit_local": "slurm"}
+
+
 def _task(cfg: DictConfig) -> int:
     from hilo_protocol.config.load import validate
     from hilo_protocol.engine.session import study_days
 
     app = validate(cfg, available_participants())
+    check_extras(app)
     console = _console_for(app)
     days = study_days(app)
     if app.day == "all":
@@ -458,6 +473,8 @@ def _check_group_choices(argv: list[str], folders: list[Path]) -> None:
         key, sep, value = arg.lstrip("+~").partition("=")
         if not sep or arg.startswith("~") or "," in value:
             continue
+        if key == "hydra/launcher" and value in _LAUNCHER_EXTRAS:
+            require_extra(_LAUNCHER_EXTRAS[value], f"{key}={value}")
         if key.startswith("hydra/"):
             options = hydra_group_options(key, folders)
             if options is not None and value not in options:

@@ -9,10 +9,23 @@ estimates (:mod:`.noise`), draws the figures (:mod:`.figures`,
     from hilo_protocol.analysis import analyse, load_study, write_report
     result = analyse(load_study("data/hilo-gait-training"))
     write_report(result, Path("report"))
+
+The names are imported on first use, so ``hilo-analyse`` can say which extra to install
+when pandas or matplotlib is missing (``pip install "hilo-protocol[analysis]"``).
 """
 
-from hilo_protocol.analysis.loading import Study, load_study
-from hilo_protocol.analysis.report import write_report
-from hilo_protocol.analysis.run import Analysis, analyse
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __all__ = ["Analysis", "Study", "analyse", "load_study", "write_report"]
+
+_WHERE = {"Study": "loading", "load_study": "loading", "write_report": "report",
+          "Analysis": "run", "analyse": "run"}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from hilo_protocol.errors import EXIT_USER_ERROR, UserError
+from hilo_protocol.extras import require_extra
 
 
 def parser() -> argparse.ArgumentParser:
@@ -40,6 +41,7 @@ def parser() -> argparse.ArgumentParser:
 def run(argv: list[str] | None = None) -> int:
     """Parse ``argv``, analyse, write the report; the exit code."""
     args = parser().parse_args(argv)
+    require_extra("analysis", "hilo-analyse")
     from hilo_protocol.analysis.loading import load_study
     from hilo_protocol.analysis.report import write_report
     from hilo_protocol.analysis.run import analyse

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from hilo_protocol.errors import EXIT_USER_ERROR, UserError
+from hilo_protocol.extras import require_extra
 
 
 def parser() -> argparse.ArgumentParser:
@@ -50,6 +51,7 @@ def parser() -> argparse.ArgumentParser:
 def run(argv: list[str] | None = None) -> int:
     """Parse ``argv``, score the rehearsal, write and print the report; the exit code."""
     args = parser().parse_args(argv)
+    require_extra("rehearse", "hilo-rehearse", modules=("scipy",))
     from hilo_protocol.rehearse.regret import recommendations
     from hilo_protocol.rehearse.report import (
         RECOMMENDED,

@@ -1,0 +1,107 @@
+"""A lab's first hour (issue 17): install extras, the README, --help, hints, plans.
+
+Every test runs the real command lines in an empty folder (the ``cli`` fixture). A
+missing extra is made by a folder first on ``PYTHONPATH`` whose packages of those names
+fail to import, as an absent package does.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+from tests.conftest import CLI, Run
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def hidden(where: Path, *modules: str) -> dict[str, str]:
+    """Environment in which ``modules`` do not import (each raises ImportError)."""
+    for name in modules:
+        package = where.joinpath(*name.split("."))
+        package.mkdir(parents=True, exist_ok=True)
+        (package / "__init__.py").write_text(
+            f"raise ModuleNotFoundError({f'No module named {name} (hidden by the test)'!r})\n")
+    return {"PYTHONPATH": os.pathsep.join([str(where), os.environ.get("PYTHONPATH", "")])}
+
+
+def tool(name: str) -> list[str]:
+    """A console script of this install (beside this Python, or on the PATH)."""
+    script = Path(sys.executable).with_name(name)
+    return [str(script)] if script.exists() else [name]
+
+
+def run_tool(cli: CLI, name: str, *args: str, **env: str) -> Run:
+    proc = subprocess.run([*tool(name), *args], cwd=cli.cwd, env=cli.env(**env),
+                          capture_output=True, text=True, timeout=120, check=False)
+    return Run(proc.returncode, proc.stdout, proc.stderr)
+
+
+def assert_one_line_error(run: Run, *needles: str) -> None:
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert "Traceback" not in run.stderr, run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1, run.stderr
+    for needle in needles:
+        assert needle in run.stderr, run.stderr
+
+
+# ---------------------------------------------------------------------------------------
+# 1. Install: a base install that runs a study; extras for the rest
+
+
+def pyproject() -> dict:
+    return tomllib.loads((ROOT / "pyproject.toml").read_text())
+
+
+def names(requirements: list[str]) -> set[str]:
+    return {re.split(r"[<>=!~\[ ;]", r, maxsplit=1)[0].lower() for r in requirements}
+
+
+def test_the_base_install_leaves_analysis_rehearsal_and_slurm_to_extras() -> None:
+    project = pyproject()["project"]
+    base, extras = names(project["dependencies"]), project["optional-dependencies"]
+    assert {"hydra-core", "numpy", "cma", "numba", "mcap", "rich"} <= base
+    assert not base & {"matplotlib", "pandas", "scipy", "pingouin", "optuna",
+                       "hydra-submitit-launcher"}
+    assert {"matplotlib", "pandas", "scipy", "pingouin"} <= names(extras["analysis"])
+    assert "optuna" in names(extras["rehearse"])
+    assert "hydra-submitit-launcher" in names(extras["slurm"])
+    # .ci/run installs ".[test]": it must carry every other extra
+    assert "hilo-protocol[analysis,rehearse,slurm]" in extras["test"]
+
+
+def test_a_day_runs_without_any_extra(cli: CLI, tmp_path: Path) -> None:
+    env = hidden(tmp_path / "hide", "pandas", "matplotlib", "scipy", "pingouin", "optuna")
+    run = cli.run("+participant=S1", "protocol=quick", "day=1", **env)
+    assert run.returncode == 0, run.stderr
+    assert "Traceback" not in run.stderr
+    assert (cli.participant("S1", "quick") / "trials.csv").is_file()
+
+
+def test_hilo_analyse_without_its_extra_names_it(cli: CLI, tmp_path: Path) -> None:
+    (cli.cwd / "data").mkdir()
+    run = run_tool(cli, "hilo-analyse", "data", **hidden(tmp_path / "hide", "pandas"))
+    assert_one_line_error(run, "hilo-analyse", "pandas", 'pip install "hilo-protocol[analysis]"')
+
+
+def test_hilo_rehearse_without_its_extra_names_it(cli: CLI, tmp_path: Path) -> None:
+    run = run_tool(cli, "hilo-rehearse", "data", **hidden(tmp_path / "hide", "scipy"))
+    assert_one_line_error(run, "hilo-rehearse", 'pip install "hilo-protocol[rehearse]"')
+
+
+def test_tpe_without_optuna_names_the_extra(cli: CLI, tmp_path: Path) -> None:
+    run = cli.run("+participant=S1", "optimizer=tpe", **hidden(tmp_path / "hide", "optuna"))
+    assert_one_line_error(run, "optimizer=tpe", "optuna", 'pip install "hilo-protocol[rehearse]"')
+    assert not cli.data.exists()
+
+
+def test_slurm_without_submitit_names_the_extra(cli: CLI, tmp_path: Path) -> None:
+    env = hidden(tmp_path / "hide", "hydra_plugins.hydra_submitit_launcher")
+    run = cli.run("--multirun", "hydra/launcher=slurm", "+participant=S1", **env)
+    assert_one_line_error(run, "hydra/launcher=slurm", 'pip install "hilo-protocol[slurm]"')
+    assert not cli.data.exists()
+    assert not (cli.cwd / "multirun").exists()
