@@ -105,3 +105,34 @@ def test_slurm_without_submitit_names_the_extra(cli: CLI, tmp_path: Path) -> Non
     assert_one_line_error(run, "hydra/launcher=slurm", 'pip install "hilo-protocol[slurm]"')
     assert not cli.data.exists()
     assert not (cli.cwd / "multirun").exists()
+
+
+# ---------------------------------------------------------------------------------------
+# 2. The README's first command says where it runs
+
+
+def readme_blocks(section: str) -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    body = text.split(f"## {section}\n", 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```bash\n(.*?)```", body, flags=re.S)
+
+
+def test_the_readme_install_commands_say_where_they_run() -> None:
+    blocks = readme_blocks("The two commands")
+    assert len(blocks) == 2
+    for block in blocks:
+        installs_this_folder = re.search(r'pip install (\.|"\.\[)', block)
+        assert installs_this_folder, block
+        first = block.strip().splitlines()[0]
+        # `pip install .` installs the working folder: the block must say which one
+        assert first.startswith("cd ") or "folder of this README" in first, block
+    assert "work from any folder once installed" not in (ROOT / "README.md").read_text()
+
+
+def test_the_readme_first_command_runs_from_an_empty_folder(cli: CLI) -> None:
+    """The part after the install: no file of the repository is needed at run time."""
+    first = readme_blocks("The two commands")[0]
+    command = first.strip().splitlines()[-1].split("&& hilo-protocol ", 1)[1].split()
+    assert command == ["+participant=S1", "day=1"]
+    run = cli.run(*command, "protocol=quick")  # the quick timeline: the same code path
+    assert run.returncode == 0, run.stderr
