@@ -38,6 +38,7 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
+from hilo_protocol.cli_help import usage, version_line, wants_help, wants_version
 from hilo_protocol.console_plain import (
     PlainConsole,
     PlainOperator,
@@ -491,6 +492,17 @@ def main() -> None:
     """Console-script entry point."""
     global _MAIN_PID
     _MAIN_PID = os.getpid()
+    argv = sys.argv[1:]
+    if wants_version(argv):
+        print(version_line())
+        sys.exit(0)
+    if wants_help(argv):  # ours first, Hydra's (every group and key) after
+        try:
+            print(usage(_config_dirs(argv)), flush=True)
+        except BrokenPipeError:  # hilo-protocol --help | head
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            sys.exit(0)
+        sys.argv.append("hydra.help.app_name=hilo-protocol")
     try:
         sys.argv[1:] = preflight(sys.argv[1:])
     except UserError as exc:
@@ -502,6 +514,9 @@ def main() -> None:
         print("hilo-protocol: stopped at once; rerun the same command to resume",
               file=sys.stderr)
         sys.exit(EXIT_INTERRUPTED)
+    except BrokenPipeError:  # the output went to a pager or head that has quit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        sys.exit(0)
     if _MULTIRUN_EXIT:
         sys.exit(_MULTIRUN_EXIT)
 

@@ -136,3 +136,42 @@ def test_the_readme_first_command_runs_from_an_empty_folder(cli: CLI) -> None:
     assert command == ["+participant=S1", "day=1"]
     run = cli.run(*command, "protocol=quick")  # the quick timeline: the same code path
     assert run.returncode == 0, run.stderr
+
+
+# ---------------------------------------------------------------------------------------
+# 3. --help opens with a lab's usage; --version is ours
+
+
+def test_help_opens_with_the_keys_a_lab_types(cli: CLI) -> None:
+    run = cli.run("--help")
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.splitlines()
+    assert lines[0].startswith("usage: hilo-protocol +participant=ID")
+    hydra_part = next(i for i, line in enumerate(lines) if "powered by Hydra" in line)
+    ours = "\n".join(lines[:hydra_part])
+    assert hydra_part < 50  # the usage fits a screen or two, before Hydra's pages
+    for key in ("+participant=ID", "day=N", "mode=plan", "protocol=NAME", "device=NAME",
+                "Examples:", "Exit codes:", "130", "--config-dir"):
+        assert key in ours, key
+    assert "S1, S2, S3, S4, S5, S6" in ours and "paper, quick" in ours
+    assert "cli is powered by Hydra" not in run.stdout
+    assert "== Config ==" in "\n".join(lines[hydra_part:])  # Hydra's help still follows
+    assert max(len(line) for line in lines[:hydra_part]) <= 100
+
+
+def test_help_lists_a_labs_own_studies(cli: CLI) -> None:
+    (cli.cwd / "mylab" / "protocol").mkdir(parents=True)
+    (cli.cwd / "mylab" / "protocol" / "stroke-pilot.yaml").write_text(
+        (ROOT / "protocols" / "quick.yaml").read_text().replace("name: quick", "name: sp"))
+    run = cli.run("--config-dir", "mylab", "--help")
+    assert run.returncode == 0, run.stderr
+    assert "(paper, quick, stroke-pilot)" in run.stdout
+
+
+def test_version_is_the_packages(cli: CLI) -> None:
+    from importlib import metadata
+
+    run = cli.run("--version")
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.startswith(f"hilo-protocol {metadata.version('hilo-protocol')} ")
+    assert not run.stdout.startswith("Hydra")
