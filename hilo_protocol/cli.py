@@ -395,6 +395,7 @@ def preflight(argv: list[str]) -> list[str]:
         for file in sorted(folder.rglob("*.yaml")):
             load_yaml(file)
     register_shipped_groups()
+    _check_participant_plus(argv)
     _check_group_choices(argv, folders)
     return schema_overrides(argv)
 
@@ -467,6 +468,14 @@ def hydra_group_options(group: str, folders: list[Path]) -> list[str] | None:
             group, ObjectType.CONFIG)
     except Exception:  # another Hydra version: leave the check to Hydra
         return None
+
+
+def _check_participant_plus(argv: list[str]) -> None:
+    """``participant=S2`` (no ``+``: the group has no default) is a one-line hint."""
+    for arg in argv:
+        if arg.startswith("participant="):
+            raise UserError(f"{arg}: write +{arg} (with a '+': no participant is chosen by "
+                            "default)")
 
 
 def _check_group_choices(argv: list[str], folders: list[Path]) -> None:

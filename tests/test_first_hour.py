@@ -14,6 +14,8 @@ import sys
 import tomllib
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import CLI, Run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -175,3 +177,20 @@ def test_version_is_the_packages(cli: CLI) -> None:
     assert run.returncode == 0, run.stderr
     assert run.stdout.startswith(f"hilo-protocol {metadata.version('hilo-protocol')} ")
     assert not run.stdout.startswith("Hydra")
+
+
+# ---------------------------------------------------------------------------------------
+# 5. participant=S2 without the '+'
+
+
+@pytest.mark.parametrize("arg", ["participant=S2", "participant=S9", "participant=S1,S2"])
+def test_participant_without_the_plus_suggests_it(cli: CLI, arg: str) -> None:
+    run = cli.run(arg, "day=1")
+    assert_one_line_error(run, f"write +{arg}")
+    assert not cli.data.exists()
+
+
+def test_participant_without_the_plus_in_a_multirun(cli: CLI) -> None:
+    run = cli.run("--multirun", "participant=S1,S2", "day=1")
+    assert_one_line_error(run, "write +participant=S1,S2")
+    assert not cli.data.exists()
