@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 
+from rich import box
 from rich.console import Console, Group, RenderableType
 from rich.panel import Panel
 from rich.table import Table
@@ -18,7 +19,12 @@ from rich.text import Text
 from hilo_protocol.config.schema import AppConfig
 from hilo_protocol.engine.engine import step_prompt
 from hilo_protocol.engine.plan import Step
-from hilo_protocol.engine.session import Prepared, describe_resume, prepare
+from hilo_protocol.engine.session import (
+    Prepared,
+    describe_resume,
+    incomplete_earlier_days,
+    prepare,
+)
 
 
 def _clock(seconds: float) -> str:
@@ -34,6 +40,15 @@ def _what(step: Step) -> str:
     if step.generation is not None:
         what += f" (generation {step.generation})"
     return what
+
+
+def _what_short(step: Step) -> str:
+    """:func:`_what` without the words the table's header says (fits 80 columns)."""
+    if step.condition is not None:
+        return str(step.condition)
+    if step.generation is not None:
+        return f"generation {step.generation}"
+    return step.kind.value
 
 
 def resume_details(prep: Prepared) -> list[str]:
@@ -57,6 +72,16 @@ def _asks(app: AppConfig, prep: Prepared, step: Step) -> bool:
     return step_prompt(app.protocol.prompts, prep.plan, step) is not None
 
 
+def _now(prep: Prepared) -> str:
+    """What a run would do now; for a day whose earlier days are not complete, that."""
+    missing = incomplete_earlier_days(prep)
+    if not missing:
+        return describe_resume(prep)
+    days = ", ".join(map(str, missing))
+    return (f"day {prep.app.day} cannot start yet: day {days} must complete first "
+            f"(run day={missing[0]}); the plan above is day {prep.app.day} as it will run then")
+
+
 def _operator_line(app: AppConfig) -> str:
     prompts = ", ".join(str(p) for p in app.protocol.prompts) or "none"
     review = "each trial is reviewed (a accept / r reject)" if app.protocol.review else \
@@ -73,16 +98,23 @@ def _totals(prep: Prepared) -> tuple[float, float]:
 
 def plan_lines(app: AppConfig) -> list[str]:
     """The plan preview as text lines (read-only: no device, no data written)."""
-    prep = prepare(app)
+    prep = prepare(app, check_earlier_days=False)
     lines = [f"study {app.protocol.name} · participant {app.participant.id} · day {app.day} "
              f"of {app.protocol.days} · device {app.device.name}",
-             f"data folder: {prep.folder.root}", ""]
+             f"data folder: {prep.folder.root}"]
+    missing = incomplete_earlier_days(prep)
+    if missing:
+        lines.append(f"note: day {', '.join(map(str, missing))} must complete first "
+                     f"(run day={missing[0]}); this is day {app.day} as it will run then")
+    lines.append("")
     elapsed = 0.0
+    id_width = max((len(s.id) for s in prep.plan.steps), default=0)
+    what_width = max((len(_what(s)) for s in prep.plan.steps), default=0)
     for step in prep.plan.steps:
         done = "done" if prep.progress.is_done(step.id) else "    "
         asks = "  asks the operator (Enter)" if _asks(app, prep, step) else ""
-        lines.append(f"{_clock(elapsed)}  {done}  {step.id:<32} {_what(step):<32} "
-                     f"{_clock(step.duration_s)}{asks}")
+        lines.append(f"{_clock(elapsed)}  {done}  {step.id:<{id_width}}  "
+                     f"{_what(step):<{what_width}}  {_clock(step.duration_s)}{asks}")
         elapsed += step.duration_s
     total, trials = _totals(prep)
     left = sum(s.duration_s for s in prep.plan.steps if not prep.progress.is_done(s.id))
@@ -92,23 +124,26 @@ def plan_lines(app: AppConfig) -> list[str]:
     for r, order in enumerate(prep.plan.validation_order, start=1):
         lines.append(f"validation round {r}: " + ", ".join(str(c) for c in order))
     lines.append(_operator_line(app))
-    lines.append(f"now: {describe_resume(prep)}")
+    lines.append(f"now: {_now(prep)}")
     lines += [f"     {line}" for line in resume_details(prep)]
     return lines
 
 
 def plan_table(app: AppConfig) -> RenderableType:
     """The plan preview as rich renderables (read-only, like :func:`plan_lines`)."""
-    prep = prepare(app)
+    prep = prepare(app, check_earlier_days=False)
     table = Table(title=f"study {app.protocol.name} · participant {app.participant.id} · "
                   f"day {app.day} of {app.protocol.days} · device {app.device.name}",
-                  title_justify="left", expand=False)
-    table.add_column("start", justify="right")
-    table.add_column("")
-    table.add_column("step")
-    table.add_column("what")
-    table.add_column("duration", justify="right")
-    table.add_column("asks")
+                  title_justify="left", expand=False, box=box.SIMPLE_HEAD, pad_edge=False,
+                  show_edge=False, padding=(0, 1, 0, 0))
+    # Step ids are never cut: an 80-column terminal holds the longest
+    # (d2/validation/round3/no_assistance) beside the other columns.
+    table.add_column("start", justify="right", no_wrap=True)
+    table.add_column("", no_wrap=True)
+    table.add_column("step", no_wrap=True, overflow="fold")
+    table.add_column("what", no_wrap=True)
+    table.add_column("length", justify="right", no_wrap=True)
+    table.add_column("asks", no_wrap=True)
     elapsed, phase = 0.0, None
     for step in prep.plan.steps:
         if step.phase != phase:
@@ -116,7 +151,7 @@ def plan_table(app: AppConfig) -> RenderableType:
                 table.add_section()
             phase = step.phase
         done = prep.progress.is_done(step.id)
-        table.add_row(_clock(elapsed), "✓" if done else "", step.id, _what(step),
+        table.add_row(_clock(elapsed), "✓" if done else "", step.id, _what_short(step),
                       _clock(step.duration_s), "Enter" if _asks(app, prep, step) else "",
                       style="dim" if done else ("cyan" if not step.is_trial else None))
         elapsed += step.duration_s
@@ -130,11 +165,15 @@ def plan_table(app: AppConfig) -> RenderableType:
     order.add_column("conditions in order")
     for r, conditions in enumerate(prep.plan.validation_order, start=1):
         order.add_row(str(r), ", ".join(str(c) for c in conditions))
-    now = Text(describe_resume(prep), style="bold")
+    now = Text(_now(prep), style="bold")
     for line in resume_details(prep):
         now.append(f"\n{line}", style="yellow")
-    return Group(table, totals, Text(f"data folder: {prep.folder.root}", style="dim"), order,
-                 Text(_operator_line(app)), Panel(now, title="now", title_align="left"))
+    missing = incomplete_earlier_days(prep)
+    notes = [Text(f"note: day {', '.join(map(str, missing))} must complete first (run "
+                  f"day={missing[0]}); this is day {app.day} as it will run then",
+                  style="bold yellow")] if missing else []
+    return Group(*notes, table, totals, Text(f"data folder: {prep.folder.root}", style="dim"),
+                 order, Text(_operator_line(app)), Panel(now, title="now", title_align="left"))
 
 
 def print_plan(app: AppConfig, rich: bool = False, force_terminal: bool = False) -> None:

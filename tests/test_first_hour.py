@@ -194,3 +194,55 @@ def test_participant_without_the_plus_in_a_multirun(cli: CLI) -> None:
     run = cli.run("--multirun", "participant=S1,S2", "day=1")
     assert_one_line_error(run, "write +participant=S1,S2")
     assert not cli.data.exists()
+
+
+# ---------------------------------------------------------------------------------------
+# 4. mode=plan of a day whose earlier days are not done: the plan, a note, exit 0
+
+
+@pytest.mark.parametrize("console", ["plain", "rich"])
+def test_plan_of_day_two_before_day_one(cli: CLI, console: str) -> None:
+    run = cli.run("+participant=S3", "day=2", "mode=plan", f"console={console}")
+    assert run.returncode == 0, run.stderr
+    assert "Traceback" not in run.stderr
+    assert "day 1 must complete first" in run.stdout
+    assert "d2/bout1/trial1" in run.stdout and "d2/final/no_assistance" in run.stdout
+    assert not re.search(r"\bd1/", run.stdout)  # day 2's own steps, as they will run
+    assert "generation 6" in run.stdout  # day 2 continues day 1's five generations
+    assert not cli.data.exists()
+
+
+def test_plan_of_day_two_after_day_one_has_no_note(cli: CLI) -> None:
+    assert cli.run("+participant=S3", "protocol=quick", "day=1").returncode == 0
+    journal = cli.participant("S3", "quick") / "journal.jsonl"
+    before = journal.read_bytes()
+    run = cli.run("+participant=S3", "protocol=quick", "day=2", "mode=plan")
+    assert run.returncode == 0, run.stderr
+    assert "must complete first" not in run.stdout
+    assert "now: starting day 2 for S3" in run.stdout
+    assert journal.read_bytes() == before
+
+
+def test_running_day_two_before_day_one_is_still_refused(cli: CLI) -> None:
+    run = cli.run("+participant=S3", "day=2")
+    assert_one_line_error(run, "day 2 cannot start", "run day=1 first")
+    assert not cli.data.exists()
+
+
+def test_rich_plan_fits_80_columns_without_cutting_ids(cli: CLI) -> None:
+    run = cli.run("+participant=S3", "day=2", "mode=plan", "console=rich", COLUMNS="80")
+    assert run.returncode == 0, run.stderr
+    text = re.sub(r"\x1b\[[0-9;]*m", "", run.stdout)
+    assert "d2/validation/round3/no_assistance" in text and "…" not in text
+    assert max(len(line) for line in text.splitlines()) <= 80
+
+
+def test_plain_plan_columns_line_up_past_long_step_ids(cli: CLI) -> None:
+    run = cli.run("+participant=S3", "day=2", "mode=plan", "console=plain")
+    assert run.returncode == 0, run.stderr
+    steps = [line for line in run.stdout.splitlines() if re.match(r"\d:\d\d:\d\d  ", line)]
+    assert any("round3/no_assistance" in line for line in steps)
+    # where each step's "what" and duration columns start
+    what = {line.index(" trial ") if " trial " in line else line.index(" break") for line in steps}
+    duration = {re.search(r"  \d:\d\d:\d\d", line[20:]).start() for line in steps}
+    assert len(what) == 1 and len(duration) == 1, "\n".join(steps)

@@ -74,8 +74,12 @@ def optimizer_settings(app: AppConfig) -> OptimizerSettings:
                              surrogate_after=o.surrogate_after)
 
 
-def prepare(app: AppConfig) -> Prepared:
-    """Check everything that can be refused, reading but never writing."""
+def prepare(app: AppConfig, check_earlier_days: bool = True) -> Prepared:
+    """Check everything that can be refused, reading but never writing.
+
+    ``check_earlier_days=False`` (``mode=plan``) lets a day be previewed before the days
+    it needs are complete; :func:`incomplete_earlier_days` says which those are.
+    """
     path = build_reference_path(app.path)
     driver_class(app.device.driver).check_profile(  # a bad device profile writes nothing
         dict(app.device.options), DeviceLimits.from_config(app.device.limits), app.realtime,
@@ -83,7 +87,7 @@ def prepare(app: AppConfig) -> Prepared:
     folder = ParticipantFolder.of(app.data_dir, app.protocol.name, app.participant.id)
     progress = progress_from_events(read_journal(folder.journal).events)
     plan = compile_day(app.protocol, app.participant.id, app.day, app.optimizer.popsize)
-    for earlier in range(1, app.day):
+    for earlier in range(1, app.day) if check_earlier_days else ():
         if earlier not in progress.days_completed:
             raise UserError(
                 f"day {app.day} cannot start for {app.participant.id}: day {earlier} is not "
@@ -146,6 +150,11 @@ def _resume_bookkeeping(engine: Engine, prep: Prepared) -> None:
             engine.emit("trial_aborted", step=step.id, day=step.day,
                         attempt=start.get("attempt", 1),
                         reason="the previous process ended during the trial")
+
+
+def incomplete_earlier_days(prep: Prepared) -> list[int]:
+    """The days before ``prep``'s day that are not complete (a run is refused until they are)."""
+    return [d for d in range(1, int(prep.app.day)) if d not in prep.progress.days_completed]
 
 
 def describe_resume(prep: Prepared) -> str:
