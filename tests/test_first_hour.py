@@ -7,6 +7,7 @@ fail to import, as an absent package does.
 
 from __future__ import annotations
 
+import csv
 import os
 import re
 import subprocess
@@ -246,3 +247,128 @@ def test_plain_plan_columns_line_up_past_long_step_ids(cli: CLI) -> None:
     what = {line.index(" trial ") if " trial " in line else line.index(" break") for line in steps}
     duration = {re.search(r"  \d:\d\d:\d\d", line[20:]).start() for line in steps}
     assert len(what) == 1 and len(duration) == 1, "\n".join(steps)
+
+
+# ---------------------------------------------------------------------------------------
+# 12. Small things: the lock file, "1 trial", the post-hoc table, the G labels
+
+
+def test_a_clean_exit_leaves_no_lock_file(cli: CLI) -> None:
+    assert cli.run("+participant=S1", "protocol=quick", "day=1").returncode == 0
+    folder = cli.participant("S1", "quick")
+    assert (folder / "journal.jsonl").is_file()
+    assert not (folder / ".lock").exists()
+
+
+def test_the_lock_is_exclusive_across_a_release_and_removal(tmp_path: Path) -> None:
+    from hilo_protocol.storage.lock import ParticipantLock, ParticipantLocked
+
+    first = ParticipantLock(tmp_path)
+    first.acquire()
+    # a second process opened the file before the first removed it...
+    late = os.open(tmp_path / ".lock", os.O_RDWR)
+    first.release()
+    assert not (tmp_path / ".lock").exists()
+    import fcntl
+
+    fcntl.flock(late, fcntl.LOCK_EX | fcntl.LOCK_NB)  # ...and now holds the removed file
+    try:
+        second = ParticipantLock(tmp_path)
+        second.acquire()  # a new file: the removed one no longer counts
+        with pytest.raises(ParticipantLocked):
+            ParticipantLock(tmp_path).acquire()
+        second.release()
+    finally:
+        os.close(late)
+
+
+def test_one_trial_today_is_singular() -> None:
+    from hilo_protocol.console.summary import DaySummary, count
+
+    assert [count(n, "trial") for n in (0, 1, 2)] == ["0 trials", "1 trial", "2 trials"]
+    summary = DaySummary(study="quick", participant="S1", day=1, complete=False, best=None,
+                         last_mean=None, trials=1)
+    assert summary.lines()[0].endswith(": 1 trial today")
+
+
+def test_the_posthoc_table_names_every_column_and_writes_days_as_integers(
+        tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from hilo_protocol.analysis import report, stats
+    from tests.test_analysis import random_two_way
+
+    data = random_two_way(seed=9)
+    design = stats.design(data.rename(columns={"controller": "condition"}).assign(sd=0.0, n=1))
+    posthoc = stats.posthoc(design)
+    md = report._posthoc_md(SimpleNamespace(posthoc=posthoc))
+    header = md.splitlines()[0]
+    assert all(cell.strip() for cell in header.strip("|").split("|")), header
+    assert "significance" in header and "day 1.0" not in md and "day 1 vs day 2" in md
+    assert "| controllers, per day | day 1 |" in md
+    table = report.posthoc_frame(posthoc)
+    table.to_csv(tmp_path / "posthoc.csv", index=False)
+    with open(tmp_path / "posthoc.csv") as f:
+        levels = {row[c] for row in csv.DictReader(f) for c in ("at", "a", "b")}
+    assert levels >= {"1", "2", "all", "baseline"} and not levels & {"1.0", "2.0"}
+    assert set(table[table["family"] == "controllers, per day"]["at"]) == {"1", "2"}
+    assert set(table[table["family"] == "days, per controller"]["a"]) == {"1"}
+
+
+def _participant_for_labels(best: tuple[float, float]):
+    import numpy as np
+    import pandas as pd
+
+    from hilo_protocol.analysis.loading import Generation, ParticipantData
+
+    means = [np.array([200.0, 200.0]), np.array([150.0, 120.0]), np.array([100.0, 90.0])]
+    generations = [Generation(number=k + 1, day=1 + (k >= 1), mean=means[k],
+                              covariance=np.eye(2) * 400.0, sampled=np.array([means[k]]),
+                              applied=np.array([means[k]]), costs=np.array([1.0]), told=True,
+                              mean_after=means[k + 1], covariance_after=np.eye(2) * 300.0)
+                   for k in range(2)]
+    trials = pd.DataFrame([{"phase": "optimisation", "cost": 0.5, "k_hip": best[0],
+                            "k_knee": best[1], "step": "d2/bout1/trial1"}])
+    return ParticipantData(id="S1", root=Path("."), trials=trials, generations=generations,
+                           initial_mean=means[0], initial_covariance=np.eye(2) * 400.0,
+                           bounds=(np.array([0.0, 0.0]), np.array([400.0, 400.0])),
+                           days_completed=[1, 2], day_results={}, timing="trial order")
+
+
+def test_no_mean_label_covers_the_best_trials_star() -> None:
+    """The star on the last mean G3, and 6 and 12 points from it in 8 directions."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from hilo_protocol.analysis import figures
+
+    def draw(best: tuple[float, float]):
+        fig, ax = plt.subplots(figsize=(4, 4))
+        figures.draw_convergence(ax, _participant_for_labels(best), legend=False)
+        ax.apply_aspect()  # what a draw does first: the transforms as they will be drawn
+        return fig, ax
+
+    last = np.array([100.0, 90.0])
+    fig, ax = draw(tuple(last))
+    at = ax.transData.transform(last)
+    stars = [last] + [ax.transData.inverted().transform(
+        at + d * fig.dpi / 72 * np.array([np.cos(np.radians(a)), np.sin(np.radians(a))]))
+        for d in (6.0, 12.0) for a in range(0, 360, 45)]
+    plt.close(fig)
+    for star in stars:
+        fig, ax = draw(tuple(star))
+        renderer = fig.canvas.get_renderer()
+        x, y = ax.transData.transform(star)
+        r = np.sqrt(figures.STAR_SIZE) / 2 * fig.dpi / 72
+        labels = [t for t in ax.texts if (t.get_gid() or "").startswith("mean-G")]
+        assert {t.get_text() for t in labels} == {"G1", "G2", "G3"}
+        for label in labels:
+            label.update_positions(renderer)  # what its draw does first
+            label.update_bbox_position_size(renderer)
+            box = label.get_bbox_patch().get_window_extent(renderer)
+            clear = box.x1 < x - r or box.x0 > x + r or box.y1 < y - r or box.y0 > y + r
+            assert clear, (label.get_text(), star, box, (x, y, r))
+        plt.close(fig)

@@ -96,35 +96,71 @@ def draw_convergence(ax: Axes, p: ParticipantData, legend: bool = True,
                                      color=ARROW, zorder=5, gid=f"step-G{k + 1}",
                                      shrinkA=0, shrinkB=0))
     ax.scatter(means[:, 0], means[:, 1], s=16, color="k", zorder=6, gid="means")
-    day2 = _day_start(p)
-    for k, m in enumerate(means):
-        if k in (0, len(means) - 1) or k == day2:
-            below = k == day2  # G(day 2) below-right, the others above-left: no overlap
-            ax.annotate(f"G{k + 1}", m, xytext=(7, -12) if below else (-7, 7),
-                        textcoords="offset points", fontsize=8, fontweight="bold",
-                        zorder=9, gid=f"mean-G{k + 1}", ha="left" if below else "right",
-                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none",
-                                  alpha=0.8))
     best = p.best_trial()
     if best is not None:
-        ax.scatter([best["k_hip"]], [best["k_knee"]], marker="*", s=140, color="#d62728",
-                   edgecolors="k", linewidths=0.6, zorder=8, gid="best")
+        ax.scatter([best["k_hip"]], [best["k_knee"]], marker="*", s=STAR_SIZE,
+                   color="#d62728", edgecolors="k", linewidths=0.6, zorder=8, gid="best")
     view_lo, view_hi = view if view is not None else default_view(p)
     ax.set_xlim(view_lo[0], view_hi[0])
     ax.set_ylim(view_lo[1], view_hi[1])
+    ax.set_aspect("equal")
+    day2 = _day_start(p)
+    labelled = [k for k in range(len(means)) if k in (0, len(means) - 1) or k == day2]
+    _label_means(ax, means, labelled, day2,
+                 None if best is None else (float(best["k_hip"]), float(best["k_knee"])))
     outside = _outside(p, view_lo, view_hi)
     if outside:
         ax.text(0.98, 0.98, f"{outside} sampled point(s) outside the view",
                 transform=ax.transAxes, ha="right", va="top", fontsize=7, color="0.3",
                 gid="outside-note", zorder=10,
                 bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.85))
-    ax.set_aspect("equal")
     ax.set_xlabel("hip stiffness $K_{hip}$ (Nm/rad)")
     ax.set_ylabel("knee stiffness $K_{knee}$ (Nm/rad)")
     ax.set_title(f"{p.id}: {len(p.told)} generations")
     if legend:
         ax.figure.legend(handles=_convergence_handles(), loc="outside lower center",
                          fontsize=8, ncol=6, frameon=False)
+
+
+#: Marker area of the best trial's star (points²): its radius is under 6 points.
+STAR_SIZE = 140
+#: Distance (points, along each axis) of a mean's label from the mean: more than the
+#: star's radius plus the label's padding, so a label never reaches past the mean.
+LABEL_OFFSET = 8
+
+
+def _label_quadrant(mean: np.ndarray, star: tuple[float, float] | None,
+                    default: tuple[int, int]) -> tuple[int, int]:
+    """Where a mean's label goes, (±1, ±1) = (right/left, above/below): ``default``,
+    unless the best trial's star lies that way from the mean; then the opposite side.
+
+    The label's box lies wholly in its quadrant, beyond the star's radius, and the star
+    is wholly outside it, at any zoom or aspect ratio: the sign of a direction survives
+    every scaling of the axes.
+    """
+    if star is None:
+        return default
+    dx, dy = star[0] - mean[0], star[1] - mean[1]
+    if (dx == 0 or np.sign(dx) == default[0]) and (dy == 0 or np.sign(dy) == default[1]):
+        return -default[0], -default[1]
+    return default
+
+
+def _label_means(ax: Axes, means: np.ndarray, labelled: list[int], day2: int | None,
+                 star: tuple[float, float] | None) -> None:
+    """Label the first, the last and the first day-2 mean ``G<k+1>``, never over the star.
+
+    G(day 2) goes below-right, the others above-left (so they do not cover each other),
+    each moved to the opposite side when the best trial's star is on its side.
+    """
+    for k in labelled:
+        default = (1, -1) if k == day2 else (-1, 1)
+        sx, sy = _label_quadrant(means[k], star, default)
+        ax.annotate(f"G{k + 1}", means[k], xytext=(sx * LABEL_OFFSET, sy * LABEL_OFFSET),
+                    textcoords="offset points", fontsize=8, fontweight="bold", zorder=9,
+                    gid=f"mean-G{k + 1}", ha="left" if sx > 0 else "right",
+                    va="bottom" if sy > 0 else "top",
+                    bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
 
 
 def _day_start(p: ParticipantData) -> int | None:

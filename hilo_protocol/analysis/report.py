@@ -54,6 +54,25 @@ def anova_frame(effects: list[AnovaEffect]) -> pd.DataFrame:
         "significant": e.significant} for e in effects])
 
 
+def _level(value: object) -> str:
+    """A factor level as the lab writes it: day ``1``, not ``1.0``; controllers as named."""
+    text = str(value)
+    try:
+        number = float(text)
+    except ValueError:
+        return text
+    return str(int(number)) if number.is_integer() else text
+
+
+def posthoc_frame(posthoc: pd.DataFrame) -> pd.DataFrame:
+    """The post-hoc table with its levels (``at``, ``a``, ``b``) as text: days as ``1``."""
+    ph = posthoc.copy()
+    for column in ("at", "a", "b"):
+        if column in ph:
+            ph[column] = ph[column].map(_level)
+    return ph
+
+
 def write_tables(a: Analysis, out: Path) -> dict[str, Path]:
     """Every CSV of the report folder; name → path."""
     out.mkdir(parents=True, exist_ok=True)
@@ -65,7 +84,7 @@ def write_tables(a: Analysis, out: Path) -> dict[str, Path]:
         "validation_units": a.units,
         "anova": anova_frame(a.two_way + a.one_way),
         "normality": pd.DataFrame([vars(n) | {"normal": n.normal} for n in a.normality]),
-        "posthoc": a.posthoc,
+        "posthoc": posthoc_frame(a.posthoc),
         "noise": a.noise,
         "power": a.power,
     }
@@ -168,17 +187,17 @@ def _optimisation_md(a: Analysis) -> str:
 def _posthoc_md(a: Analysis) -> str:
     if a.posthoc.empty:
         return "Not run."
-    ph = a.posthoc.copy()
-    ph["at"] = ph["at"].map(lambda v: f"day {int(float(v))}" if v.replace(".", "").isdigit()
-                            else figures.SHORT.get(v, v))
+    ph = posthoc_frame(a.posthoc)
+    ph["at"] = ph["at"].map(lambda v: f"day {v}" if v.isdigit() else figures.SHORT.get(v, v))
     ph["pair"] = [f"{figures.SHORT.get(x, 'day ' + x)} vs {figures.SHORT.get(y, 'day ' + y)}"
                   for x, y in zip(ph["a"], ph["b"], strict=True)]
     ph["p_s"] = ph["p_unc"].map(fmt_p)
     ph["pb"] = ph["p_bonf"].map(fmt_p)
-    ph["ss"] = ph["p_bonf"].map(validation_figures.stars)
+    ph["ss"] = ph["p_bonf"].map(lambda p: validation_figures.stars(p) or "n.s.")
     return table(ph, {"family": "family", "at": "at", "pair": "comparison",
                       "mean_diff": "mean diff (a − b)", "t": "t", "dof": "df",
-                      "p_s": "p (uncorrected)", "pb": "p (Bonferroni)", "ss": "",
+                      "p_s": "p (uncorrected)", "pb": "p (Bonferroni)",
+                      "ss": "significance",
                       "cohen_dz": "Cohen's d_z", "family_size": "tests in family"})
 
 

@@ -20,6 +20,11 @@ from hilo_protocol.engine.progress import progress_from_events
 from hilo_protocol.storage.journal import Event
 
 
+def count(n: int, noun: str) -> str:
+    """``1 trial``, ``2 trials``, ``0 trials``: a number with its noun, in the right number."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
 @dataclass
 class DaySummary:
     """What a finished (or stopped) day produced."""
@@ -40,7 +45,7 @@ class DaySummary:
         """The summary as plain text lines (no control codes)."""
         state = "complete" if self.complete else "not complete"
         out = [f"day {self.day} {state} for {self.participant} ({self.study}): "
-               f"{self.trials} trials today"]
+               f"{count(self.trials, 'trial')} today"]
         if self.best is not None:
             out.append(f"  best stiffness: {k_text(self.best['stiffness'])} Nm/rad "
                        f"(cost {self.best['cost']:.4f}, {self.best['step']})")

@@ -2,7 +2,11 @@
 
 The lock is an ``flock`` on ``.lock``, which the kernel releases when its holder dies
 (kill -9, power loss of the process), so a stale lock is taken over by simply acquiring
-it; the file records who holds it, for the message a second process prints.
+it; the file records who holds it, for the message a second process prints. A clean
+release removes the file (while still holding the lock); a process that locked a file
+another has just removed sees that the path no longer names it and starts again, so two
+processes never hold "the" lock at once. A killed holder leaves the file: the next
+process takes it over and records it as ``stale_lock``.
 """
 
 from __future__ import annotations
@@ -32,15 +36,19 @@ class ParticipantLock:
 
     def acquire(self) -> None:
         """Take the lock or raise :class:`ParticipantLocked` naming the holder."""
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = _describe(_read_holder(fd))
-            os.close(fd)
-            raise ParticipantLocked(
-                f"participant folder {self.path.parent} is in use by {holder}; "
-                "wait for it to finish or stop it first") from None
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = _describe(_read_holder(fd))
+                os.close(fd)
+                raise ParticipantLocked(
+                    f"participant folder {self.path.parent} is in use by {holder}; "
+                    "wait for it to finish or stop it first") from None
+            if _still_named(fd, self.path):
+                break
+            os.close(fd)  # its holder released and removed it meanwhile: open the new one
         self.previous_holder = _read_holder(fd) or None  # a stale holder (dead), if any
         info = {"pid": os.getpid(), "host": socket.gethostname(),
                 "since": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": " ".join(sys.argv)}
@@ -50,10 +58,12 @@ class ParticipantLock:
         self._fd = fd
 
     def release(self) -> None:
-        """Release the lock (the file stays; its content is cleared)."""
+        """Release the lock and remove the file (removed while still held: see above)."""
         if self._fd is None:
             return
         os.ftruncate(self._fd, 0)
+        if _still_named(self._fd, self.path):
+            self.path.unlink(missing_ok=True)
         fcntl.flock(self._fd, fcntl.LOCK_UN)
         os.close(self._fd)
         self._fd = None
@@ -64,6 +74,15 @@ class ParticipantLock:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def _still_named(fd: int, path: Path) -> bool:
+    """Whether ``path`` is still the file open as ``fd`` (not removed or replaced)."""
+    try:
+        here, there = os.fstat(fd), os.stat(path)
+    except FileNotFoundError:
+        return False
+    return (here.st_dev, here.st_ino) == (there.st_dev, there.st_ino)
 
 
 def _read_holder(fd: int) -> dict[str, object]:
