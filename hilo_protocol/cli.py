@@ -387,6 +387,11 @@ def preflight(argv: list[str]) -> list[str]:
     Returns ``argv`` with overrides of schema keys made robust (see :func:`schema_overrides`).
     """
     from hilo_protocol.config.load import load_yaml, register_shipped_groups
+    from hilo_protocol.config.study import (
+        register_lab_groups,
+        study_overrides,
+        with_study_overrides,
+    )
 
     folders = _config_dirs(argv)
     for folder in folders:
@@ -395,7 +400,10 @@ def preflight(argv: list[str]) -> list[str]:
         for file in sorted(folder.rglob("*.yaml")):
             load_yaml(file)
     register_shipped_groups()
+    register_lab_groups(folders[1:])
     _check_participant_plus(argv)
+    # the study file's own defaults and overrides, as if typed first (the command line wins)
+    argv = with_study_overrides(argv, study_overrides(argv, folders, check=schema_overrides))
     _check_group_choices(argv, folders)
     return schema_overrides(argv)
 
@@ -440,12 +448,11 @@ GROUPS = {"participant": None, "path": None, "controller": None, "cost": None,
 
 
 def group_options(group: str, folders: list[Path]) -> list[str]:
-    """Every option of ``group`` in the config folders (and the shipped group folder)."""
-    found = {p.stem for f in folders for p in (f / group).glob("*.yaml")}
-    extra = GROUPS.get(group)
-    if extra is not None:
-        found.update(p.stem for p in extra().glob("*.yaml"))
-    return sorted(found)
+    """Every option of ``group`` in the config folders (``<group>/`` and ``<group>s/``)
+    and the shipped group folder."""
+    from hilo_protocol.config.study import group_files
+
+    return sorted(group_files(group, folders))
 
 
 def hydra_group_options(group: str, folders: list[Path]) -> list[str] | None:
@@ -494,7 +501,10 @@ def _check_group_choices(argv: list[str], folders: list[Path]) -> None:
             continue
         options = group_options(key, folders)
         if value not in options:
-            raise UserError(f"unknown {key} {value!r} (available: {', '.join(options)})")
+            from hilo_protocol.config.study import searched_folders
+
+            raise UserError(f"unknown {key} {value!r} (available: {', '.join(options)}; "
+                            f"searched {searched_folders(key, folders[1:])})")
 
 
 def main() -> None:

@@ -372,3 +372,127 @@ def test_no_mean_label_covers_the_best_trials_star() -> None:
             clear = box.x1 < x - r or box.x0 > x + r or box.y1 < y - r or box.y0 > y + r
             assert clear, (label.get_text(), star, box, (x, y, r))
         plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------
+# 6. A lab's own folder: protocol/ or protocols/, device/ or devices/
+
+
+def lab_study(cli: CLI, folder: str = "protocols", name: str = "three-day",
+              head: str = "", tail: str = "") -> Path:
+    """``mylab/<folder>/<name>.yaml``: the quick timeline under another name."""
+    text = (ROOT / "protocols" / "quick.yaml").read_text().replace("name: quick",
+                                                                    f"name: {name}")
+    file = cli.cwd / "mylab" / folder / f"{name}.yaml"
+    file.parent.mkdir(parents=True, exist_ok=True)
+    file.write_text(head + text + tail)
+    return file
+
+
+@pytest.mark.parametrize("folder", ["protocol", "protocols"])
+def test_a_labs_study_in_either_folder_spelling(cli: CLI, folder: str) -> None:
+    lab_study(cli, folder)
+    run = cli.run("--config-dir", "mylab", "protocol=three-day", "+participant=S1", "day=1")
+    assert run.returncode == 0, run.stderr
+    assert (cli.participant("S1", "three-day") / "trials.csv").is_file()
+
+
+def test_a_labs_device_in_devices(cli: CLI) -> None:
+    devices = cli.cwd / "mylab" / "devices"
+    devices.mkdir(parents=True)
+    (devices / "sim-lab2.yaml").write_text(
+        (ROOT / "devices" / "sim.yaml").read_text().replace("name: sim", "name: sim-lab2"))
+    run = cli.run("--config-dir", "mylab", "device=sim-lab2", "protocol=quick",
+                  "+participant=S1", "mode=plan")
+    assert run.returncode == 0, run.stderr
+    assert "device sim-lab2" in run.stdout
+
+
+def test_an_unknown_study_names_the_folders_searched(cli: CLI) -> None:
+    lab_study(cli, "protocols")
+    run = cli.run("--config-dir", "mylab", "protocol=three-days", "+participant=S1")
+    assert_one_line_error(run, "unknown protocol 'three-days'", "three-day",
+                          "mylab/protocol/", "mylab/protocols/", "shipped protocols/")
+
+
+def test_the_same_study_in_both_folders_is_refused(cli: CLI) -> None:
+    lab_study(cli, "protocol")
+    lab_study(cli, "protocols")
+    run = cli.run("--config-dir", "mylab", "protocol=three-day", "+participant=S1")
+    assert_one_line_error(run, "two files for protocol 'three-day'", "keep one")
+    assert not cli.data.exists()
+
+
+# ---------------------------------------------------------------------------------------
+# 7. A study file chooses its own cost, optimiser, controller and path
+
+
+STUDY_DEFAULTS = """\
+defaults:
+  - cost: lab
+  - optimizer: pycma
+overrides:
+  cost.w_stiffness: 0.2
+  optimizer.sigma0: 100
+"""
+
+
+def lab_cost(cli: CLI) -> None:
+    costs = cli.cwd / "mylab" / "cost"
+    costs.mkdir(parents=True, exist_ok=True)
+    (costs / "lab.yaml").write_text((ROOT / "conf" / "cost" / "paper.yaml").read_text()
+                                    .replace("w_tracking: 1.0", "w_tracking: 5.0"))
+
+
+def settings_of(cli: CLI, study: str = "three-day") -> dict:
+    import json
+
+    journal = cli.participant("S1", study) / "journal.jsonl"
+    first = next(json.loads(line) for line in journal.read_text().splitlines()
+                 if '"session_started"' in line)
+    return first["settings"]
+
+
+@pytest.mark.parametrize("folder", ["protocol", "protocols"])
+def test_a_study_file_sets_its_cost_and_optimiser(cli: CLI, folder: str) -> None:
+    lab_cost(cli)
+    lab_study(cli, folder, head=STUDY_DEFAULTS)
+    run = cli.run("--config-dir", "mylab", "protocol=three-day", "+participant=S1", "day=1")
+    assert run.returncode == 0, run.stderr
+    settings = settings_of(cli)
+    assert settings["cost.w_tracking"] == 5.0 and settings["cost.w_stiffness"] == 0.2
+    assert settings["optimizer.preset"] == "pycma" and settings["optimizer.sigma0"] == 100
+    # day 2 with the same short command continues the same study: no drift refused
+    run = cli.run("--config-dir", "mylab", "protocol=three-day", "+participant=S1", "day=2")
+    assert run.returncode == 0, run.stderr
+
+
+def test_the_command_line_wins_over_the_study_file(cli: CLI) -> None:
+    lab_cost(cli)
+    lab_study(cli, head=STUDY_DEFAULTS)
+    run = cli.run("--config-dir", "mylab", "protocol=three-day", "+participant=S1", "day=1",
+                  "cost=paper", "cost.w_stiffness=0.3")
+    assert run.returncode == 0, run.stderr
+    settings = settings_of(cli)
+    assert settings["cost.w_tracking"] == 1.0 and settings["cost.w_stiffness"] == 0.3
+    assert settings["optimizer.preset"] == "pycma"
+
+
+@pytest.mark.parametrize(("head", "needle"), [
+    ("defaults:\n  - participant: S2\n", "defaults entry 'participant: S2' would be ignored"),
+    ("defaults:\n  - cost: nolab\n", "unknown cost 'nolab' (available: lab, paper)"),
+    ("defaults:\n  - override /cost: lab\n", "write 'cost: lab'"),
+    ("defaults:\n  - /cost: lab\n", "write 'cost: lab'"),
+    ("overrides:\n  cost.foo: 1\n", "overrides: unknown key cost.foo"),
+    ("overrides:\n  days: 3\n", "overrides key 'days' would be ignored"),
+    ("cost:\n  w_tracking: 2\n", "protocol.cost: a study file sets its cost in 'defaults:'"),
+])
+def test_a_study_key_that_would_be_ignored_is_an_error(cli: CLI, head: str,
+                                                       needle: str) -> None:
+    lab_cost(cli)
+    file = lab_study(cli, "protocol", head=head)
+    run = cli.run("--config-dir", "mylab", "protocol=three-day", "+participant=S1")
+    assert_one_line_error(run, needle)
+    if "protocol.cost" not in needle:
+        assert str(Path("mylab") / "protocol" / file.name) in run.stderr
+    assert not cli.data.exists()

@@ -32,7 +32,19 @@ def register_shipped_groups() -> None:
     store = ConfigStore.instance()
     for group, folder in _GROUP_DIRS.items():
         for file in sorted(folder().glob("*.yaml")):
-            store.store(group=group, name=file.stem, node=load_yaml(file))
+            store.store(group=group, name=file.stem, node=group_node(group, file))
+
+
+def group_node(group: str, file: Path) -> DictConfig:
+    """A group's file as the ConfigStore holds it: a study file without its ``defaults:``
+    and ``overrides:`` (the run's composition, applied by :mod:`.study`)."""
+    from hilo_protocol.config.study import STUDY_KEYS
+
+    node = load_yaml(file)
+    if group == "protocol":
+        for key in STUDY_KEYS:
+            node.pop(key, None)
+    return node
 
 
 def load_yaml(file: Path) -> DictConfig:
@@ -59,6 +71,9 @@ def validate(cfg: DictConfig, available_participants: list[str] | None = None) -
     if "participant" not in cfg or cfg.get("participant") is None:
         ids = ", ".join(available_participants or []) or "none found"
         raise UserError(f"no participant given: add +participant=ID (available: {ids})")
+    from hilo_protocol.config.study import without_study_keys
+
+    cfg = without_study_keys(cfg)
     try:
         merged = OmegaConf.merge(OmegaConf.structured(AppConfig), cfg)
         app = OmegaConf.to_object(merged)
