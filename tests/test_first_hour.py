@@ -496,3 +496,117 @@ def test_a_study_key_that_would_be_ignored_is_an_error(cli: CLI, head: str,
     if "protocol.cost" not in needle:
         assert str(Path("mylab") / "protocol" / file.name) in run.stderr
     assert not cli.data.exists()
+
+
+# ---------------------------------------------------------------------------------------
+# 10. The console at 80×24 and 100 columns
+
+
+def _console_app(tmp_path: Path, *overrides: str):  # type: ignore[no-untyped-def]
+    from tests.test_console import app_for
+
+    return app_for(tmp_path, "day=1", *overrides)
+
+
+def _screens(tmp_path: Path, width: int, height: int, *overrides: str) -> dict[str, str]:
+    """The screen at the start, during trial 3 of bout 2 and at the end of a quick day."""
+    from hilo_protocol import drivers
+    from hilo_protocol.engine.session import run_session
+    from tests.test_console import Snapshots, live_console
+
+    drivers.BUILTIN_DRIVERS.setdefault("fake", "tests.fakes:FakeExoskeleton")
+    app = _console_app(tmp_path, "device.driver=fake", *overrides)
+    console = live_console(app, width=width, height=height)
+    shots = Snapshots(console, {("session_started", ""): "start",
+                                ("trial_started", "d1/bout2/trial3"): "trial",
+                                ("trial_completed", "d1/bout2/trial5"): "later",
+                                ("day_completed", ""): "end"})
+    assert run_session(app, observers=[console, shots], operator=console.operator) == 0
+    shots.screens["console"] = console  # type: ignore[assignment]
+    return shots.screens
+
+
+@pytest.fixture(scope="module")
+def screens_80(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    return _screens(tmp_path_factory.mktemp("c80"), 80, 24)
+
+
+def test_80x24_the_optimiser_says_how_many_trials_are_hidden(screens_80: dict) -> None:
+    trial = screens_80["trial"]
+    lines = trial.splitlines()
+    assert len(lines) == 24 and max(len(line) for line in lines) <= 80
+    assert re.search(r"… \d above, \d below \(of 7 trials\)", trial), trial
+    assert "running…" in trial  # the running trial stays in view
+
+
+def test_before_the_first_generation_it_says_which_comes_next(screens_80: dict) -> None:
+    start = screens_80["start"]
+    assert "generation 1 of 4 next" in start and "generation 0" not in start
+
+
+def test_80x24_a_review_keeps_its_countdown_and_keys(screens_80: dict) -> None:
+    from tests.test_console import render
+
+    console = screens_80["console"]
+    view = console.view
+    view.review = {"step": "d1/validation/round1/no_assistance", "cost": {"total": 1.2345}}
+    view.review_deadline = view._monotonic() + 8
+    view.finished = None
+    try:
+        screen = render(console)
+    finally:
+        view.review = view.review_deadline = None
+    assert len(screen.splitlines()) == 24
+    for needle in ("REVIEW", "d1/validation/round1/no_assistance", "accepted in 0:0",
+                   "a accept", "r reject"):
+        assert needle in screen, (needle, screen)
+
+
+@pytest.mark.parametrize("width", [80, 100])
+def test_the_header_keeps_the_feedback_page_and_the_state(tmp_path: Path, width: int) -> None:
+    from tests.test_console import live_console, render
+
+    app = _console_app(tmp_path, "protocol=paper", "realtime=true", "device.driver=fake")
+    console = live_console(app, width=width, height=24)
+    console.view.feedback_url = "http://192.168.100.200:8765/"
+    head = render(console).splitlines()[0]
+    assert "…" not in head and len(head) <= width
+    for needle in ("hilo-gait-training", "S1", "1", "http://192.168.100.200:8765/", "WAITING"):
+        assert needle in head, head
+
+
+def test_columns_stay_put_as_values_change(screens_80: dict) -> None:
+    def column(screen: str, row: str, header: str) -> int:
+        line = next(line for line in screen.splitlines() if row in line)
+        return line.index(header, line.index("│", 2))
+
+    # the trials' table: a trial running, then all with costs
+    for header in ("K hip", "K knee", "cost"):
+        assert column(screens_80["trial"], "K knee", header) == column(
+            screens_80["end"], "K knee", header)
+    # the live figures: no samples yet, then numbers
+    for header in ("hip", "knee"):
+        assert column(screens_80["start"], "trained leg", header) == column(
+            screens_80["end"], "trained leg", header)
+
+
+def test_a_resumed_day_shows_the_earlier_sessions_warnings(tmp_path: Path) -> None:
+    from hilo_protocol.console import LiveConsole
+    from hilo_protocol.engine.plan import compile_day
+    from tests.test_console import render
+
+    app = _console_app(tmp_path)
+    history = [{"event": "trial_aborted", "step": "d1/bout1/trial2", "day": 1, "attempt": 1,
+                "reason": "device fault: no answer", "time": "2026-01-01T10:11:12"},
+               {"event": "session_interrupted", "day": 1, "reason": "SIGTERM",
+                "time": "2026-01-01T10:11:13"}]
+    import io
+
+    from rich.console import Console
+
+    out = Console(file=io.StringIO(), width=100, height=30, force_terminal=True)
+    console = LiveConsole(app, compile_day(app.protocol, "S1", 1, app.optimizer.popsize),
+                          history, "", out)
+    screen = render(console)
+    assert "10:11:12 d1/bout1/trial2 aborted: device fault: no answer" in screen
+    assert "10:11:13 session stopped: SIGTERM" in screen

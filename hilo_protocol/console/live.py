@@ -84,7 +84,8 @@ class LiveConsole:
 
     def render(self) -> Layout:
         """The screen as it is now."""
-        return screen(self.view, self.console.size.height)
+        size = self.console.size
+        return screen(self.view, size.height, size.width)
 
     @contextmanager
     def running(self) -> Iterator[LiveConsole]:
@@ -128,6 +129,8 @@ def run_live(app: AppConfig, force_terminal: bool = False,
         keys = sys.stdin.fileno() if sys.stdin is not None and sys.stdin.isatty() else None
         live = LiveConsole(app, prep.plan, read_journal(prep.folder.journal).events,
                            str(prep.folder.root), console, keys_fd=keys)
+        live.view.feedback_url = next((o.url for o in observers or []
+                                       if getattr(o, "url", None)), None)
         with live.running():
             code = run_session(app, observers=[live, *(observers or [])],
                                operator=live.operator)

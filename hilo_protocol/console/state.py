@@ -83,6 +83,7 @@ class OptimiserView:
     name: str = "cmaes"  # optimizer.name (and preset for CMA-ES)
     recommended: list[float] | None = None  # when it differs from the mean
     status: dict[str, Any] = field(default_factory=dict)  # Optimizer.status() of the last tell
+    next_generation: int | None = None  # today's first, while none has started
 
 
 @dataclass
@@ -160,6 +161,12 @@ class SessionView:
         self._live: collections.deque[tuple[float, np.ndarray, np.ndarray]] = (
             collections.deque(maxlen=max(1, int(LIVE_WINDOW_S * app.device.rate_hz))))
         self._trained = LEGS.index(str(app.participant.trained_leg))
+        #: The participant's feedback page, shown in the header (None: no page).
+        self.feedback_url: str | None = None
+        for event in self.events:  # earlier sessions of this day: their warnings stay
+            if event.get("day") == app.day:
+                self._note(event)
+        self.messages.clear()
 
     # -- observer --------------------------------------------------------------------
     def on_event(self, event: Event) -> None:
@@ -347,6 +354,8 @@ class SessionView:
         elif progress.generations:
             generation = max(progress.generations)
         best = progress.best()
+        first_today = next((s.generation for s in self.plan.steps if s.generation is not None),
+                           None)
         view = OptimiserView(generation, self.generations, sigma, mean, None if best is None else {
             "stiffness": best["trained_stiffness"], "cost": best["cost"]["total"],
             "step": best["step"]})
@@ -355,6 +364,8 @@ class SessionView:
         if told and told[-1].get("recommended") not in (None, told[-1]["mean"]):
             view.recommended = list(told[-1]["recommended"])
         view.status = dict(told[-1].get("status") or {}) if told else {}
+        if generation is None:
+            view.next_generation = first_today
         record = progress.generations.get(generation) if generation is not None else None
         if record is not None:
             costs = progress.generation_costs(generation)

@@ -27,7 +27,7 @@ from rich.progress import BarColumn, Progress, TextColumn
 from rich.table import Table
 from rich.text import Text
 
-from hilo_protocol.console.state import SessionView, TimelineRow, hms, k_text
+from hilo_protocol.console.state import CandidateRow, SessionView, TimelineRow, hms, k_text
 from hilo_protocol.drivers.base import LEGS
 from hilo_protocol.engine.plan import Step
 
@@ -35,25 +35,78 @@ _MARK = {"done": ("✓", "green"), "current": ("▶", "bold yellow"), "next": ("
          "pending": ("·", "dim")}
 
 
-def header(view: SessionView) -> Text:
-    """One line: study, participant, day, device and what the device is doing."""
+#: The device's state in fewer words, for a narrow header.
+_SHORT_STATUS = {"transparent (no assistance)": "transparent", "unloaded (break)": "break",
+                 "safe state (paused)": "paused (safe)"}
+
+
+def header_variants(view: SessionView) -> list[Text]:
+    """The header line, from the fullest to the most compact.
+
+    The study, participant, day, the feedback page's address and the device's state are
+    in every variant; the labels, the driver, ``realtime``, the badge and the device's
+    name go first, in that order, when the terminal is narrow. The state comes last, so
+    nothing else moves when it changes.
+    """
     app = view.app
     status = view.device_status()
     style = {"assisting": "bold green", "waiting": "yellow"}.get(status, "bold cyan")
     if status.startswith("safe state"):
         style = "bold red"
-    text = Text.assemble(
-        (" HILO ", "bold white on blue"), " ",
-        ("study ", "dim"), (app.protocol.name, "bold"), ("  participant ", "dim"),
-        (app.participant.id, "bold"), ("  day ", "dim"), (f"{app.day} of {app.protocol.days}",
-                                                         "bold"),
-        ("  device ", "dim"), (f"{app.device.name} ({app.device.driver})", "bold"), "  ",
-        (status.upper(), style))
-    if app.realtime:
-        text.append("  realtime", "dim")
-    text.no_wrap = True
-    text.overflow = "ellipsis"
-    return text
+    url = view.feedback_url
+
+    def line(labels: bool, driver: bool, realtime: bool, badge: bool, device: bool,
+             short: bool) -> Text:
+        sep = ("  ", "") if labels else (" · ", "dim")
+        text = Text()
+        if badge:
+            text.append(" HILO ", "bold white on blue")
+            text.append(" ")
+        parts: list[tuple[str, str]] = [
+            ("study ", app.protocol.name), ("participant ", app.participant.id),
+            ("day ", f"{app.day} of {app.protocol.days}" if labels else
+             f"day {app.day}/{app.protocol.days}")]
+        if device:
+            parts.append(("device ", f"{app.device.name} ({app.device.driver})" if driver
+                          else app.device.name))
+        if url:
+            parts.append(("page ", url))
+        for i, (label, value) in enumerate(parts):
+            if i:
+                text.append(*sep)
+            if labels:
+                text.append(label, "dim")
+            text.append(value, "bold")
+        if realtime and app.realtime:
+            text.append(*sep)
+            text.append("realtime", "dim")
+        text.append(*sep)
+        text.append((_SHORT_STATUS.get(status, status) if short else status).upper(), style)
+        text.no_wrap, text.overflow = True, "ellipsis"
+        return text
+
+    return [line(True, True, True, True, True, False),
+            line(True, False, False, True, True, False),
+            line(False, False, False, True, True, False),
+            line(False, False, False, False, True, True),
+            line(False, False, False, False, False, True)]
+
+
+class Header:
+    """The header: the fullest variant of :func:`header_variants` that fits the width."""
+
+    def __init__(self, view: SessionView) -> None:
+        self.variants = header_variants(view)
+
+    def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
+        """The first variant no wider than the line (the last, cut, if none is)."""
+        yield next((t for t in self.variants if t.cell_len <= options.max_width),
+                   self.variants[-1])
+
+
+def header(view: SessionView) -> Header:
+    """One line: study, participant, day, device, the feedback page, the device's state."""
+    return Header(view)
 
 
 def _bars(view: SessionView) -> Progress:
@@ -131,8 +184,8 @@ class TimelineView:
         table = Table(expand=True, box=None, padding=(0, 1), show_edge=False)
         table.add_column("", width=1, no_wrap=True)
         table.add_column("step", ratio=1, no_wrap=True, overflow="ellipsis")
-        table.add_column("done", justify="right", no_wrap=True)
-        table.add_column("time", justify="right", no_wrap=True)
+        table.add_column("done", justify="right", no_wrap=True, min_width=5)
+        table.add_column("time", justify="right", no_wrap=True, min_width=7)
         for row in shown:
             mark, style = _MARK[row.status]
             count = f"{row.done}/{len(row.steps)}" if len(row.steps) > 1 else (
@@ -166,8 +219,8 @@ def live_panel(view: SessionView) -> Panel:
     fig = view.live()
     table = Table(expand=True, box=None, padding=(0, 1), show_edge=False)
     table.add_column(f"trained leg ({view.app.participant.trained_leg})", no_wrap=True)
-    table.add_column("hip", justify="right", no_wrap=True)
-    table.add_column("knee", justify="right", no_wrap=True)
+    table.add_column("hip", justify="right", no_wrap=True, min_width=5)
+    table.add_column("knee", justify="right", no_wrap=True, min_width=5)
     table.add_row("tracking error RMS °", *_pair(fig.error_deg, "{:.2f}"))
     table.add_row("torque RMS Nm", *_pair(fig.torque_nm, "{:.1f}"))
     k = None
@@ -186,10 +239,17 @@ def live_panel(view: SessionView) -> Panel:
 def optimiser_panel(view: SessionView) -> Panel:
     """Generation g of G, σ, mean, best so far, and this generation's trials."""
     opt = view.optimiser()
-    gen = "0" if opt.generation is None else str(opt.generation)
+    if opt.generation is not None:
+        gen = Text.assemble(("generation ", "dim"), (f"{opt.generation} of {opt.generations}",
+                                                     "bold"))
+    elif opt.next_generation is not None:  # nothing sampled yet today
+        gen = Text.assemble(("generation ", "dim"),
+                            (f"{opt.next_generation} of {opt.generations}", "bold"),
+                            (" next", "dim"))
+    else:
+        gen = Text.assemble(("generations ", "dim"), (str(opt.generations), "bold"))
     lines: list[RenderableType] = [
-        Text.assemble(("generation ", "dim"), (f"{gen} of {opt.generations}", "bold"),
-                      ("   σ ", "dim"), (f"{opt.sigma:.1f}", "bold")),
+        Text.assemble(gen, ("   σ ", "dim"), (f"{opt.sigma:.1f}", "bold")),
         Text.assemble(("mean ", "dim"), k_text(opt.mean)),
         *([Text.assemble(("recommended ", "dim"), (k_text(opt.recommended), "bold cyan"),
                          *(() if "predicted_cost" not in opt.status else (
@@ -199,12 +259,46 @@ def optimiser_panel(view: SessionView) -> Panel:
         Text.assemble(("best ", "dim"), ("-" if opt.best is None else
                                          f"{k_text(opt.best['stiffness'])}  "
                                          f"cost {opt.best['cost']:.4f}"), style="green")]
-    if opt.candidates:
+    return Panel(OptimiserBody(lines, opt.candidates), title=f"optimiser · {opt.name}",
+                 title_align="left")
+
+
+#: Column widths of the candidates' table: values never shift as they change.
+_CANDIDATE_COLUMNS = (("trial", 5), ("K hip", 6), ("K knee", 6), ("cost", 8))
+
+
+class OptimiserBody:
+    """The optimiser's figures, then as many of this generation's trials as fit.
+
+    When they do not all fit, the running (or next) trial stays in view and a last line
+    says how many are hidden above and below.
+    """
+
+    def __init__(self, lines: list[RenderableType], candidates: list[CandidateRow]) -> None:
+        self.lines = lines
+        self.candidates = candidates
+
+    def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
+        """The figures, the table window and its "more" marker."""
+        yield from self.lines
+        rows = self.candidates
+        if not rows:
+            return
+        height = options.height if options.height is not None else len(rows) + 1
+        fit = max(0, height - len(self.lines) - 1)  # one line for the table header
+        start = 0
+        if len(rows) > fit:
+            fit = max(0, fit - 1)  # one line says what is hidden
+            focus = next((i for i, c in enumerate(rows) if c.status == "running"),
+                         next((i for i, c in enumerate(rows) if c.status == "pending"),
+                              len(rows) - 1))
+            start = min(max(0, focus - 1), max(0, len(rows) - fit))
+        shown = rows[start:start + fit]
         table = Table(expand=True, box=None, padding=(0, 1), show_edge=False)
-        for name in ("trial", "K hip", "K knee", "cost"):
-            table.add_column(name, justify="right", no_wrap=True)
-        best = min((c.cost for c in opt.candidates if c.cost is not None), default=None)
-        for c in opt.candidates:
+        for name, width in _CANDIDATE_COLUMNS:
+            table.add_column(name, justify="right", no_wrap=True, min_width=width)
+        best = min((c.cost for c in rows if c.cost is not None), default=None)
+        for c in shown:
             cost = "running…" if c.status == "running" else (
                 "" if c.cost is None else f"{c.cost:.4f}")
             style = "bold yellow" if c.status == "running" else (
@@ -212,8 +306,13 @@ def optimiser_panel(view: SessionView) -> Panel:
                 "dim" if c.status == "pending" else "")
             table.add_row(str(c.number), f"{c.applied[0]:.0f}", f"{c.applied[1]:.0f}", cost,
                           style=style)
-        lines.append(table)
-    return Panel(Group(*lines), title=f"optimiser · {opt.name}", title_align="left")
+        if fit > 0:
+            yield table
+        above, below = start, len(rows) - start - len(shown)
+        if above or below:
+            hidden = [f"{n} {where}" for n, where in ((above, "above"), (below, "below")) if n]
+            yield Text(f"  … {', '.join(hidden)} (of {len(rows)} trials)", style="dim",
+                       no_wrap=True, overflow="ellipsis")
 
 
 def operator_panel(view: SessionView) -> Panel:
@@ -222,9 +321,10 @@ def operator_panel(view: SessionView) -> Panel:
         e = view.review
         left = view.review_left_s()
         text = Text.assemble(
-            ("REVIEW ", "bold black on yellow"), f" {e['step']} finished, cost "
-            f"{e['cost']['total']:.4f}: ", ("a", "bold"), " accept  ", ("r", "bold"),
-            " reject (re-run, same candidate)", (f"  · accepted in {hms(left)}", "dim"))
+            # the countdown first after the step: on the first line even at 80 columns
+            ("REVIEW ", "bold black on yellow"), f" {e['step']} finished",
+            (f" · accepted in {hms(left)}", "bold"), f" · cost {e['cost']['total']:.4f} · ",
+            ("a", "bold"), " accept · ", ("r", "bold"), " reject (re-run, same candidate)")
         style = "yellow"
     elif view.prompt is not None:
         text = Text.assemble(("WAITING ", "bold black on yellow"), " ", (view.prompt, "bold"))
@@ -244,8 +344,15 @@ def operator_panel(view: SessionView) -> Panel:
     else:
         text, style = Text(view.messages[-1] if view.messages else "running",
                            style="dim"), "blue"
-    text.no_wrap, text.overflow = True, "ellipsis"
+    text.overflow = "ellipsis"  # wraps to the panel's lines, then cut
     return Panel(text, title="operator", title_align="left", border_style=style)
+
+
+def operator_lines(view: SessionView, width: int) -> int:
+    """Lines the operator panel's text needs at ``width`` columns (1 or 2)."""
+    text = operator_panel(view).renderable
+    assert isinstance(text, Text)
+    return 1 if text.cell_len <= max(1, width - 4) else 2
 
 
 def warnings_panel(view: SessionView, lines: int) -> Panel:
@@ -287,15 +394,17 @@ def keys_bar(view: SessionView) -> Text:
     return text
 
 
-def screen(view: SessionView, height: int) -> Layout:
-    """The whole screen for a terminal ``height`` lines tall."""
+def screen(view: SessionView, height: int, width: int | None = None) -> Layout:
+    """The whole screen for a terminal ``height`` lines tall (and ``width`` columns: a
+    prompt longer than the line gets a second one)."""
     with view.lock:
         warn_lines = 2 if height < 36 else 3
+        asks = 1 if width is None else operator_lines(view, width)
         layout = Layout()
         layout.split_column(
             Layout(header(view), name="header", size=1),
             Layout(name="body", ratio=1),
-            Layout(operator_panel(view), name="operator", size=3),
+            Layout(operator_panel(view), name="operator", size=2 + asks),
             Layout(warnings_panel(view, warn_lines), name="warnings", size=warn_lines + 2),
             Layout(keys_bar(view), name="keys", size=1))
         layout["body"].split_row(Layout(name="left"), Layout(name="right"))

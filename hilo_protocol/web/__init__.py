@@ -47,4 +47,5 @@ def feedback_for(app: AppConfig) -> Iterator[list[Observer]]:
     with FeedbackServer(state, f.host, f.port, f.rate_hz) as server:
         # logged when the session starts: in the console's messages once its screen is up
         state.announce = f"feedback page: {server.url} — open it on the participant's screen"
+        state.url = server.url  # the console's header shows it
         yield [state]
