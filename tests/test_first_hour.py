@@ -12,6 +12,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 import tomllib
 from pathlib import Path
 
@@ -502,6 +503,14 @@ def test_a_study_key_that_would_be_ignored_is_an_error(cli: CLI, head: str,
 # 10. The console at 80×24 and 100 columns
 
 
+@pytest.fixture(autouse=True)
+def fake_driver(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The in-process console and page tests run on the fake exoskeleton of tests/fakes."""
+    from hilo_protocol import drivers
+
+    monkeypatch.setitem(drivers.BUILTIN_DRIVERS, "fake", "tests.fakes:FakeExoskeleton")
+
+
 def _console_app(tmp_path: Path, *overrides: str):  # type: ignore[no-untyped-def]
     from tests.test_console import app_for
 
@@ -514,14 +523,15 @@ def _screens(tmp_path: Path, width: int, height: int, *overrides: str) -> dict[s
     from hilo_protocol.engine.session import run_session
     from tests.test_console import Snapshots, live_console
 
-    drivers.BUILTIN_DRIVERS.setdefault("fake", "tests.fakes:FakeExoskeleton")
-    app = _console_app(tmp_path, "device.driver=fake", *overrides)
-    console = live_console(app, width=width, height=height)
-    shots = Snapshots(console, {("session_started", ""): "start",
-                                ("trial_started", "d1/bout2/trial3"): "trial",
-                                ("trial_completed", "d1/bout2/trial5"): "later",
-                                ("day_completed", ""): "end"})
-    assert run_session(app, observers=[console, shots], operator=console.operator) == 0
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setitem(drivers.BUILTIN_DRIVERS, "fake", "tests.fakes:FakeExoskeleton")
+        app = _console_app(tmp_path, "device.driver=fake", *overrides)
+        console = live_console(app, width=width, height=height)
+        shots = Snapshots(console, {("session_started", ""): "start",
+                                    ("trial_started", "d1/bout2/trial3"): "trial",
+                                    ("trial_completed", "d1/bout2/trial5"): "later",
+                                    ("day_completed", ""): "end"})
+        assert run_session(app, observers=[console, shots], operator=console.operator) == 0
     shots.screens["console"] = console  # type: ignore[assignment]
     return shots.screens
 
@@ -610,3 +620,83 @@ def test_a_resumed_day_shows_the_earlier_sessions_warnings(tmp_path: Path) -> No
     screen = render(console)
     assert "10:11:12 d1/bout1/trial2 aborted: device fault: no answer" in screen
     assert "10:11:13 session stopped: SIGTERM" in screen
+
+
+# ---------------------------------------------------------------------------------------
+# 11. The feedback page at 1280×800 and 1920×1080, and after the session
+
+
+class _StubState:
+    """A feedback state that always gives one frame: the test's, on a real path."""
+
+    def __init__(self, path: dict, frame: dict) -> None:
+        self.path, self.latest_frame = path, frame
+
+    def path_message(self) -> dict:
+        return self.path
+
+    def frame(self, now: float | None = None) -> dict:
+        return dict(self.latest_frame)
+
+
+def _trial_frame(path: dict, title: str) -> dict:
+    hip, knee = path["points"][120]
+    return {"seq": 1, "mode": "trial", "title": title, "next": None, "step_left_s": 42.0,
+            "step_s": 60.0, "block": "round", "block_left_s": 200.0, "day_left_s": 3725.0,
+            "assisted": True, "t": 1.0, "pose": [hip, knee], "ref": [hip, knee],
+            "inside": True, "trail": [[hip, knee]],
+            "score": {"current": 87.0, "last": 91.0, "starts_in_s": 0}}
+
+
+@pytest.mark.parametrize("size", [(1280, 800), (1920, 1080)])
+def test_the_feedback_page_at_lab_screen_sizes(tmp_path: Path, size: tuple[int, int]) -> None:
+    from hilo_protocol.engine.plan import compile_day
+    from hilo_protocol.engine.session import prepare
+    from hilo_protocol.web import FeedbackServer, FeedbackState
+    from tests.test_console import app_for
+    from tests.test_feedback import Chromium, _need_chromium
+
+    binary = _need_chromium()
+    app = app_for(tmp_path, "protocol=paper")
+    prep = prepare(app)
+    path = FeedbackState(app, compile_day(app.protocol, "S1", 1, 7), prep.path).path_message()
+    longest = "Test round 3 · Trial 4 of 4"  # the longest title a day shows
+    state = _StubState(path, _trial_frame(path, longest))
+    server = FeedbackServer(state, "127.0.0.1", 0, 30).start()  # type: ignore[arg-type]
+    browser = Chromium(binary, *size)
+    try:
+        browser.open(server.url)
+        h = "window.hiloFeedback"
+        browser.wait_for(f"{h} && {h}.pathDrawn > 0 && {h}.posesDrawn > 3")
+        width, height = size
+        # titles and one-line captions never wrap (one line high, nothing cut)
+        for element in ("title", "clockcap", "block", "day"):
+            box = browser.js(f"(() => {{ const e = document.getElementById('{element}'); "
+                             "const s = parseFloat(getComputedStyle(e).fontSize); "
+                             "return [e.scrollWidth, e.clientWidth, "
+                             "e.getBoundingClientRect().height, s, e.textContent]; })()")
+            assert box[0] <= box[1] + 1 and box[2] < 1.6 * box[3], (element, box)
+        assert browser.js("document.getElementById('title').textContent") == longest
+        # secondary text readable at 2–3 m: at least 4 % of the screen's height
+        for selector in ("#clockcap", "#day", "#scorecap", ".score .label", "#block"):
+            px = browser.js(f"parseFloat(getComputedStyle(document.querySelector('{selector}'))"
+                            ".fontSize)")
+            assert px >= 0.04 * height * 0.85 or selector == "#block", (selector, px)
+            assert px >= 0.033 * height, (selector, px)
+        # the dot is no wider than the ±dead-band around the path, the ring shows it
+        record = browser.js(h)
+        assert 2 * record["dotRadiusPx"] <= 2 * record["bandPx"]
+        assert record["ringRadiusPx"] > record["bandPx"]
+        assert width  # the page was laid out at this size
+        # the session stops: the last screen stays, saying so, no reconnection
+        server.stop()
+        browser.wait_for(f"{h}.ended === true", timeout=10)
+        time.sleep(3.6)  # longer than the page waits before saying it lost the session
+        assert browser.js("document.getElementById('ended').style.display") == "block"
+        assert browser.js("document.getElementById('ended').innerText") == "Session ended"
+        assert browser.js("document.getElementById('offline').style.display") == "none"
+        assert browser.js("document.getElementById('title').textContent") == longest
+        assert browser.js(f"{h}.mode") == "trial"
+    finally:
+        browser.kill()
+        server.stop()

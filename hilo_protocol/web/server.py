@@ -216,11 +216,12 @@ class FeedbackServer:
         return f"feedback.host={self.host}: cannot listen on {where} ({reason})"
 
     def stop(self) -> None:
-        """Send the last frame, disconnect every browser and close the port.
+        """Send the last frame and an ``end`` event, disconnect every browser, close the port.
 
-        The last frame (e.g. "Day complete", "Session stopped") gets up to
-        :data:`FLUSH_S` to reach the browsers, so the page keeps saying how the session
-        ended; a browser that does not take it is not waited for.
+        The last frame (e.g. "Day complete", "Session stopped") and ``end`` get up to
+        :data:`FLUSH_S` to reach the browsers, so the page keeps its last screen with
+        "Session ended" (and stops reconnecting); a browser that does not take them is
+        not waited for.
         """
         if self._httpd is None or self._stopping.is_set():
             return
@@ -230,6 +231,13 @@ class FeedbackServer:
         if not ticker.is_alive():  # the state is folded on one thread at a time
             with contextlib.suppress(Exception):
                 self.tick()
+            # then "end": the page keeps its last screen and says the session ended
+            # instead of trying to reconnect to a port that is closing
+            ending = sse("end", {"mode": (self.latest or {}).get("mode")})
+            with self._lock:
+                clients = list(self._clients)
+            for client in clients:
+                client.offer(ending)
             deadline = time.monotonic() + FLUSH_S
             while time.monotonic() < deadline and self._pending():
                 time.sleep(0.01)
