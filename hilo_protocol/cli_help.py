@@ -11,6 +11,8 @@ import platform
 from importlib import metadata
 from pathlib import Path
 
+from hilo_protocol import errors
+
 #: The distribution name in the package metadata.
 DISTRIBUTION = "hilo-protocol"
 
@@ -41,6 +43,22 @@ def wants_help(argv: list[str]) -> bool:
 def wants_version(argv: list[str]) -> bool:
     """Whether the command line asks for the version (``--version``)."""
     return "--version" in argv
+
+
+def exit_codes() -> str:
+    """The exit codes and what each means, one per line (from :mod:`hilo_protocol.errors`)."""
+    codes = [(0, "done"),
+             (errors.EXIT_USER_ERROR, "a mistake in the input: one line says what; nothing "
+                                      "was written"),
+             (errors.EXIT_DEVICE_FAULT, "device fault: safe state reached; resumable (rerun "
+                                        "the same command)")]
+    storage = getattr(errors, "EXIT_STORAGE_ERROR", None)  # where the build has it
+    if storage is not None:
+        codes.append((storage, "the data folder cannot be written (full, read-only, no "
+                               "permission); resumable once fixed"))
+    codes.append((errors.EXIT_INTERRUPTED, "stopped by Ctrl-C or SIGTERM; resumable (rerun "
+                                           "the same command)"))
+    return "\n".join(f"  {code:<4} {what}" for code, what in sorted(codes))
 
 
 def _options(group: str, folders: list[Path]) -> str:
@@ -83,10 +101,7 @@ Examples:
   hilo-protocol --config-dir mylab protocol=stroke-pilot +participant=P01 day=1
 
 Exit codes:
-  0    done
-  2    a mistake in the input: one line says what; nothing was written
-  3    device fault: safe state reached; resumable (rerun the same command)
-  130  stopped by Ctrl-C or SIGTERM; resumable (rerun the same command)
+{exit_codes()}
 
 --version prints the version. Documentation: docs/config.md, docs/writing-a-study.md.
 Every config group and key (Hydra's help) follows.
