@@ -700,3 +700,31 @@ def test_the_feedback_page_at_lab_screen_sizes(tmp_path: Path, size: tuple[int, 
     finally:
         browser.kill()
         server.stop()
+
+
+@pytest.mark.slow  # a real-time day in a pseudo-terminal: about 20 s
+def test_the_summary_after_a_resize_fits_the_new_width(cli: CLI) -> None:
+    """A terminal made narrower mid-session: the screen follows, the summary fits it."""
+    import fcntl
+    import signal
+    import struct
+    import termios
+
+    from tests.test_console import ANSI, SHORT, Terminal, hilo
+
+    term = Terminal(hilo(*SHORT, "realtime=true", "protocol.prompts=[]",
+                         "protocol.optimisation.break_s=1"), cli, rows=30,
+                    cols=120)
+    try:
+        term.wait_for(r"running: d1/bout1/trial1")
+        fcntl.ioctl(term.slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+        os.killpg(term.proc.pid, signal.SIGWINCH)
+        assert term.proc.wait(timeout=60) == 0, term.text()[-2000:]
+        time.sleep(0.3)
+        raw = bytes(term.raw).decode("utf-8", errors="replace")
+    finally:
+        term.close()
+    after = raw.rsplit("\x1b[?1049l", 1)[-1]  # what is printed once the screen is gone
+    lines = [line for line in ANSI.sub("", after).replace("\r", "").split("\n") if line]
+    assert any("day 1 complete" in line for line in lines), lines
+    assert max(len(line) for line in lines) <= 80, lines
