@@ -463,9 +463,11 @@ def test_a_study_file_sets_its_cost_and_optimiser(cli: CLI, folder: str) -> None
     settings = settings_of(cli)
     assert settings["cost.w_tracking"] == 5.0 and settings["cost.w_stiffness"] == 0.2
     assert settings["optimizer.preset"] == "pycma" and settings["optimizer.sigma0"] == 100
-    # day 2 with the same short command continues the same study: no drift refused
-    run = cli.run("--config-dir", "mylab", "protocol=three-day", "+participant=S1", "day=2")
+    # day 2's plan with the same short command: the same study, no drift refused
+    run = cli.run("--config-dir", "mylab", "protocol=three-day", "+participant=S1", "day=2",
+                  "mode=plan")
     assert run.returncode == 0, run.stderr
+    assert "now: starting day 2 for S1" in run.stdout
 
 
 def test_the_command_line_wins_over_the_study_file(cli: CLI) -> None:
