@@ -40,6 +40,7 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
+from hilo_protocol.cli_help import usage, version_line, wants_help, wants_version
 from hilo_protocol.console_plain import (
     PlainConsole,
     PlainOperator,
@@ -55,6 +56,7 @@ from hilo_protocol.errors import (
     StorageError,
     UserError,
 )
+from hilo_protocol.extras import require_extra
 from hilo_protocol.resources import conf_dir, devices_dir, protocols_dir
 from hilo_protocol.storage.lock import ParticipantLocked
 
@@ -167,11 +169,25 @@ def _run_day(app: AppConfig, console: str) -> int:
         return _run_plain(app, observers)
 
 
+def check_extras(app: AppConfig) -> None:
+    """Raise :class:`MissingExtra` if the run needs an optional part of the install."""
+    needs = _OPTIMIZER_EXTRAS.get(app.optimizer.name)
+    if needs is not None:
+        require_extra(needs[0], f"optimizer={app.optimizer.name}", modules=needs[1])
+
+
+#: Optimisers that need an extra: name → (extra, modules).
+_OPTIMIZER_EXTRAS = {"tpe": ("rehearse", ("optuna",))}
+#: Hydra launchers that need an extra (``hydra/launcher=NAME``): name → extra.
+_LAUNCHER_EXTRAS = {"slurm": "slurm", "submitit_slurm": "slurm", "submitit_local": "slurm"}
+
+
 def _task(cfg: DictConfig) -> int:
     from hilo_protocol.config.load import validate
     from hilo_protocol.engine.session import study_days
 
     app = validate(cfg, available_participants())
+    check_extras(app)
     console = _console_for(app)
     days = study_days(app)
     if app.day == "all":
@@ -384,6 +400,11 @@ def preflight(argv: list[str]) -> list[str]:
     Returns ``argv`` with overrides of schema keys made robust (see :func:`schema_overrides`).
     """
     from hilo_protocol.config.load import load_yaml, register_shipped_groups
+    from hilo_protocol.config.study import (
+        register_lab_groups,
+        study_overrides,
+        with_study_overrides,
+    )
 
     folders = _config_dirs(argv)
     for folder in folders:
@@ -392,6 +413,10 @@ def preflight(argv: list[str]) -> list[str]:
         for file in sorted(folder.rglob("*.yaml")):
             load_yaml(file)
     register_shipped_groups()
+    register_lab_groups(folders[1:])
+    _check_participant_plus(argv)
+    # the study file's own defaults and overrides, as if typed first (the command line wins)
+    argv = with_study_overrides(argv, study_overrides(argv, folders, check=schema_overrides))
     _check_group_choices(argv, folders)
     return schema_overrides(argv)
 
@@ -436,12 +461,11 @@ GROUPS = {"participant": None, "path": None, "controller": None, "cost": None,
 
 
 def group_options(group: str, folders: list[Path]) -> list[str]:
-    """Every option of ``group`` in the config folders (and the shipped group folder)."""
-    found = {p.stem for f in folders for p in (f / group).glob("*.yaml")}
-    extra = GROUPS.get(group)
-    if extra is not None:
-        found.update(p.stem for p in extra().glob("*.yaml"))
-    return sorted(found)
+    """Every option of ``group`` in the config folders (``<group>/`` and ``<group>s/``)
+    and the shipped group folder."""
+    from hilo_protocol.config.study import group_files
+
+    return sorted(group_files(group, folders))
 
 
 def hydra_group_options(group: str, folders: list[Path]) -> list[str] | None:
@@ -466,11 +490,21 @@ def hydra_group_options(group: str, folders: list[Path]) -> list[str] | None:
         return None
 
 
+def _check_participant_plus(argv: list[str]) -> None:
+    """``participant=S2`` (no ``+``: the group has no default) is a one-line hint."""
+    for arg in argv:
+        if arg.startswith("participant="):
+            raise UserError(f"{arg}: write +{arg} (with a '+': no participant is chosen by "
+                            "default)")
+
+
 def _check_group_choices(argv: list[str], folders: list[Path]) -> None:
     for arg in argv:
         key, sep, value = arg.lstrip("+~").partition("=")
         if not sep or arg.startswith("~") or "," in value:
             continue
+        if key == "hydra/launcher" and value in _LAUNCHER_EXTRAS:
+            require_extra(_LAUNCHER_EXTRAS[value], f"{key}={value}")
         if key.startswith("hydra/"):
             options = hydra_group_options(key, folders)
             if options is not None and value not in options:
@@ -480,13 +514,27 @@ def _check_group_choices(argv: list[str], folders: list[Path]) -> None:
             continue
         options = group_options(key, folders)
         if value not in options:
-            raise UserError(f"unknown {key} {value!r} (available: {', '.join(options)})")
+            from hilo_protocol.config.study import searched_folders
+
+            raise UserError(f"unknown {key} {value!r} (available: {', '.join(options)}; "
+                            f"searched {searched_folders(key, folders[1:])})")
 
 
 def main() -> None:
     """Console-script entry point."""
     global _MAIN_PID
     _MAIN_PID = os.getpid()
+    argv = sys.argv[1:]
+    if wants_version(argv):
+        print(version_line())
+        sys.exit(0)
+    if wants_help(argv):  # ours first, Hydra's (every group and key) after
+        try:
+            print(usage(_config_dirs(argv)), flush=True)
+        except BrokenPipeError:  # hilo-protocol --help | head
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            sys.exit(0)
+        sys.argv.append("hydra.help.app_name=hilo-protocol")
     try:
         sys.argv[1:] = preflight(sys.argv[1:])
     except UserError as exc:
@@ -498,6 +546,9 @@ def main() -> None:
         print("hilo-protocol: stopped at once; rerun the same command to resume",
               file=sys.stderr)
         sys.exit(EXIT_INTERRUPTED)
+    except BrokenPipeError:  # the output went to a pager or head that has quit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        sys.exit(0)
     if _MULTIRUN_EXIT:
         sys.exit(_MULTIRUN_EXIT)
 

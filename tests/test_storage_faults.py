@@ -349,5 +349,5 @@ def test_lock_discard_leaves_the_lock_file_as_found(tmp_path: Path) -> None:
     assert (tmp_path / ".lock").read_bytes() == b'{"pid": 1}'
     kept = ParticipantLock(tmp_path)
     kept.acquire()
-    kept.release()
-    assert (tmp_path / ".lock").read_bytes() == b""
+    kept.release()  # a clean release removes the file (issue 17, item 12)
+    assert not (tmp_path / ".lock").exists()

@@ -2,9 +2,13 @@
 
 The lock is an ``flock`` on ``.lock``, which the kernel releases when its holder dies
 (kill -9, power loss of the process), so a stale lock is taken over by simply acquiring
-it; the file records who holds it, for the message a second process prints. A session
-that gives up before writing anything else (its device dead at start) leaves the lock
-file as it found it (:meth:`ParticipantLock.release` with ``discard=True``).
+it; the file records who holds it, for the message a second process prints. A clean
+release removes the file (while still holding the lock); a process that locked a file
+another has just removed sees that the path no longer names it and opens the new one, so
+two processes never hold "the" lock at once. A killed holder leaves the file: the next
+process takes it over and records it as ``stale_lock``. A session that gives up before
+writing anything else (its device dead at start) leaves the lock file as it found it
+(:meth:`ParticipantLock.release` with ``discard=True``).
 """
 
 from __future__ import annotations
@@ -61,9 +65,9 @@ class ParticipantLock:
     def _open_locked(self) -> int:
         """Open and ``flock`` the lock file, the one at :attr:`path` now.
 
-        A process that gave up before writing anything removes the file it made (under
-        its lock); a process that opened that file before the removal then holds a lock
-        on a file no longer there, so it checks and opens the new one instead.
+        A process that releases removes the file (under its lock); a process that opened
+        that file before the removal then holds a lock on a file no longer there, so it
+        checks and opens the new one instead.
         """
         for _ in range(100):
             try:
@@ -92,7 +96,8 @@ class ParticipantLock:
         raise OSError(errno.EAGAIN, "the lock file keeps being replaced", str(self.path))
 
     def release(self, discard: bool = False) -> None:
-        """Release the lock (the file stays; its content is cleared).
+        """Release the lock and remove the file (removed while still held: see
+        :meth:`_open_locked`).
 
         ``discard=True`` when the session wrote nothing (refused under the lock, device
         dead at start): the lock file is left as it was found — removed if this process
@@ -107,6 +112,8 @@ class ParticipantLock:
         try:
             with contextlib.suppress(OSError):  # truncating needs no space; never mask
                 os.ftruncate(fd, 0)
+                if _same_file(fd, self.path):
+                    os.unlink(self.path)
         finally:
             fcntl.flock(fd, fcntl.LOCK_UN)
             os.close(fd)
