@@ -5,6 +5,8 @@ trained_leg: right
 untrained_stiffness: 50.0
 # The virtual person the simulator plays for this id (ignored by real devices).
 seed: 1002
+# The simulator's human model (docs/simulator.md): tracking (default) | guidance.
+model: tracking
 age: null
 mass_kg: null
 height_m: null

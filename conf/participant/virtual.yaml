@@ -9,6 +9,8 @@ trained_leg: right
 untrained_stiffness: 50.0
 # The virtual person the simulator plays (participant.seed=N on the command line).
 seed: 1
+# The simulator's human model (docs/simulator.md): tracking (default) | guidance.
+model: tracking
 age: null
 mass_kg: null
 height_m: null

@@ -87,6 +87,10 @@ def check_ranges(app: AppConfig) -> None:
     _require(bool(p.id.strip()), "participant.id", "a non-empty id", p.id)
     _require(_finite(p.untrained_stiffness) and p.untrained_stiffness >= 0,
              "participant.untrained_stiffness", "a number ≥ 0 Nm/rad", p.untrained_stiffness)
+    from hilo_protocol.sim.participant import MODELS
+
+    _require(p.model in MODELS, "participant.model", " or ".join(repr(m) for m in MODELS),
+             p.model)
     _require(c.dead_band_deg >= 0 and _finite(c.dead_band_deg), "controller.dead_band_deg",
              "a number ≥ 0", c.dead_band_deg)
     _require(c.critical_damping >= 0, "controller.critical_damping", "≥ 0", c.critical_damping)

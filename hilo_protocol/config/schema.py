@@ -79,6 +79,7 @@ class ParticipantConfig:
     trained_leg: Leg = MISSING
     untrained_stiffness: float = 50.0  # Nm/rad, constant on the other leg
     seed: int = MISSING  # the virtual person the simulator plays for this id
+    model: str = "tracking"  # the simulator's human model: tracking | guidance
     age: int | None = None
     mass_kg: float | None = None
     height_m: float | None = None

@@ -104,6 +104,8 @@ class DeviceContext:
     clock: Clock
     realtime: bool = False
     options: dict[str, Any] = field(default_factory=dict)
+    #: The simulator's human model (``participant.model``; real devices ignore it).
+    participant_model: str = "tracking"
 
     @property
     def trained_index(self) -> int:

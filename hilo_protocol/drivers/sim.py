@@ -51,7 +51,8 @@ class SimulatedExoskeleton(DeviceDriver):
 
     def __init__(self, context: DeviceContext) -> None:
         super().__init__(context)
-        self.participant = draw_participant(context.participant_seed)
+        self.participant = draw_participant(context.participant_seed,
+                                            context.participant_model)
         self.tables = PathTables.cached(context.reference_path)
         self.model_state = SimState()
         self.torque_enabled = False
@@ -67,6 +68,8 @@ class SimulatedExoskeleton(DeviceDriver):
         if int(state["participant_seed"]) != int(self.context.participant_seed):
             raise ValueError(f"sim driver: the recorded state is of participant seed "
                              f"{state['participant_seed']}, not {self.context.participant_seed}")
+        # the state's layout is the same for every human model (``human_model`` records
+        # which one wrote it; a change of participant.model is a journaled config change)
         restored = SimState.from_dict(state["model"])
         if day < restored.day:
             raise ValueError(f"sim driver: day {day} comes before the recorded day "
@@ -79,6 +82,7 @@ class SimulatedExoskeleton(DeviceDriver):
         return {
             "version": STATE_VERSION,
             "participant_seed": int(self.context.participant_seed),
+            "human_model": self.participant.model,
             "model": self.model_state.to_dict(),
         }
 

@@ -17,7 +17,7 @@ from hilo_protocol.reference_path import ReferencePath
 
 #: Config sections whose values change what is optimised or how.
 SECTIONS = ("controller", "cost", "optimizer", "protocol")
-PARTICIPANT_KEYS = ("id", "trained_leg", "untrained_stiffness", "seed")
+PARTICIPANT_KEYS = ("id", "trained_leg", "untrained_stiffness", "seed", "model")
 DEVICE_KEYS = ("rate_hz", "limits")
 #: Protocol keys that change how the operator is asked, not what is optimised.
 OPERATOR_KEYS = ("protocol.prompts", "protocol.review")
@@ -54,6 +54,8 @@ def optimisation_settings(app: AppConfig, path: ReferencePath) -> dict[str, Any]
 #: a study begun before them resumes without a "configuration change" when they have it.
 ADDED_SETTINGS: dict[str, Any] = {
     "optimizer.reevaluations": 1, "optimizer.startup_trials": 7, "optimizer.surrogate_after": 3,
+    # studies begun before participant.model simulated the guidance model
+    "participant.model": "guidance",
 }
 
 

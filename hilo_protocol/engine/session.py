@@ -112,7 +112,7 @@ def _make_driver(app: AppConfig, path: ReferencePath, clock: Clock):
         controller=build_controller(app),
         limits=DeviceLimits.from_config(app.device.limits),
         rate_hz=app.device.rate_hz, clock=clock, realtime=app.realtime,
-        options=dict(app.device.options))
+        options=dict(app.device.options), participant_model=app.participant.model)
     return create_driver(app.device.driver, context)
 
 

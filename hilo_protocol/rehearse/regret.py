@@ -43,7 +43,8 @@ def truth_context(app: AppConfig) -> DeviceContext:
         trained_leg=str(app.participant.trained_leg),
         reference_path=build_reference_path(app.path), controller=build_controller(app),
         limits=DeviceLimits.from_config(app.device.limits), rate_hz=app.device.rate_hz,
-        clock=SimulatedClock(), options=dict(app.device.options))
+        clock=SimulatedClock(), options=dict(app.device.options),
+        participant_model=app.participant.model)
 
 
 def recommendations(run: Run, evaluations: Iterable[int]) -> dict[tuple[str, int], np.ndarray]:

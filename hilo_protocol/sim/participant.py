@@ -46,8 +46,10 @@ STRIDE_HARMONICS = 2
 #: path's loading-response hairpin would otherwise trap the closest point.
 HEEL_STRIKE_TAPER = ((0.84, 0.94), (0.10, 0.20))  # (fade-out start, end), (fade-in start, end)
 
-#: (low, high) of each parameter; pairs are (hip, knee).
-RANGES: dict[str, tuple[float, float] | tuple[tuple[float, float], tuple[float, float]]] = {
+Ranges = dict[str, tuple[float, float] | tuple[tuple[float, float], tuple[float, float]]]
+
+#: The ``guidance`` model's (low, high) of each parameter; pairs are (hip, knee).
+GUIDANCE_RANGES: Ranges = {
     "stride_time_s": (1.1, 1.5),
     "stride_cv": (0.01, 0.03),
     # limb + exoskeleton link + reflected actuator inertia
@@ -80,6 +82,16 @@ RANGES: dict[str, tuple[float, float] | tuple[tuple[float, float], tuple[float, 
     "behaviour_sd": (0.02, 0.05),
 }
 
+#: The ``tracking`` model's ranges (the default; see the module docstring).
+TRACKING_RANGES: Ranges = dict(GUIDANCE_RANGES)
+
+#: The human models, by the name ``participant.model`` selects.
+MODELS: dict[str, Ranges] = {"tracking": TRACKING_RANGES, "guidance": GUIDANCE_RANGES}
+#: The model of ``participant.model``'s default.
+DEFAULT_MODEL = "tracking"
+#: The default model's ranges.
+RANGES = MODELS[DEFAULT_MODEL]
+
 #: Two-state learning per minute walked (Smith, Ghazizadeh & Shadmehr 2006):
 #: ``x ← retention·x + rate·(1 − x_fast − x_slow)``.
 LEARNING_FAST = {"retention": 0.90, "rate": 0.06}
@@ -93,6 +105,7 @@ class Participant:
     """Fixed parameters of one virtual participant (see :data:`RANGES`)."""
 
     seed: int
+    model: str
     stride_time_s: float
     stride_cv: float
     inertia: tuple[float, float]
@@ -163,11 +176,16 @@ def _shape(rng: np.random.Generator) -> np.ndarray:
     return coef / rms[..., None]
 
 
-def draw_participant(seed: int) -> Participant:
-    """The participant of ``seed``: every range of :data:`RANGES` sampled uniformly."""
+def draw_participant(seed: int, model: str = DEFAULT_MODEL) -> Participant:
+    """The participant of ``seed`` under ``model``: every range of that model's
+    :data:`MODELS` entry sampled uniformly, in the order of :data:`GUIDANCE_RANGES`."""
+    if model not in MODELS:
+        raise ValueError(f"unknown human model {model!r} (known: {', '.join(MODELS)})")
+    ranges = MODELS[model]
     rng = np.random.default_rng([int(seed), 0x5EED])
     values: dict[str, object] = {}
-    for name, bounds in RANGES.items():
+    for name in GUIDANCE_RANGES:
+        bounds = ranges[name]
         if isinstance(bounds[0], tuple):
             values[name] = tuple(float(rng.uniform(lo, hi)) for lo, hi in bounds)  # type: ignore[misc]
         else:
@@ -175,4 +193,4 @@ def draw_participant(seed: int) -> Participant:
             values[name] = float(rng.uniform(lo, hi))
     shape = _shape(rng)
     shape.setflags(write=False)
-    return Participant(seed=int(seed), mismatch_shape=shape, **values)  # type: ignore[arg-type]
+    return Participant(seed=int(seed), model=model, mismatch_shape=shape, **values)  # type: ignore[arg-type]

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hilo_protocol.cost import CostWeights, kept_samples, trial_cost
+from hilo_protocol.cost import CostWeights, TrialCost, kept_samples, trial_cost
 from hilo_protocol.drivers.base import DeviceContext
 from hilo_protocol.sim.model import SimState, learn_minute
 from hilo_protocol.sim.participant import Participant, draw_participant
@@ -51,19 +51,28 @@ def adapted_state(participant: Participant, stiffness: np.ndarray,
 
 
 def expected_cost(participant_seed: int, stiffness: Sequence[float], context: DeviceContext,
-                  *, untrained_stiffness: float = 50.0, weights: CostWeights | None = None,
-                  n_trials: int = 4, duration_s: float = 60.0, discard_s: float = 15.0,
-                  state: SimState | None = None, seed: int = 0,
-                  assisted: bool = True) -> float:
-    """Mean Eq. 1 cost of the trained leg's ``stiffness`` = (hip, knee), Nm/rad.
+                  **kwargs: object) -> float:
+    """Mean Eq. 1 cost of the trained leg's ``stiffness`` = (hip, knee), Nm/rad: the
+    total of :func:`expected_terms` (same arguments)."""
+    return expected_terms(participant_seed, stiffness, context, **kwargs).total  # type: ignore[arg-type]
+
+
+def expected_terms(participant_seed: int, stiffness: Sequence[float], context: DeviceContext,
+                   *, untrained_stiffness: float = 50.0, weights: CostWeights | None = None,
+                   n_trials: int = 4, duration_s: float = 60.0, discard_s: float = 15.0,
+                   state: SimState | None = None, seed: int = 0,
+                   assisted: bool = True, model: str | None = None) -> TrialCost:
+    """The mean weighted terms of Eq. 1 for the trained leg's ``stiffness`` = (hip, knee).
 
     The cost is the paper's, as the engine scores a trial: torque and tracking error of
     the trained leg after ``discard_s``, and the sum of all four stiffnesses.
     ``state`` defaults to :func:`practised_state`; the participant is taken as used to
     the stiffness (:func:`adapted_state`), and each trial starts from that same state.
+    ``model`` is the human model (default: the context's ``participant_model``).
     """
     weights = weights or CostWeights()
-    participant = draw_participant(participant_seed)
+    participant = draw_participant(participant_seed,
+                                   model or context.participant_model)
     tables = PathTables.cached(context.reference_path)
     k = np.full((2, 2), float(untrained_stiffness))
     k[context.trained_index] = np.asarray(stiffness, dtype=float)
@@ -71,7 +80,7 @@ def expected_cost(participant_seed: int, stiffness: Sequence[float], context: De
     applied = k if assisted else np.zeros((2, 2))
     start = adapted_state(participant, applied, state if state is not None else practised_state())
     leg = context.trained_index
-    total = 0.0
+    effort = tracking = stiffness_term = 0.0
     for i in range(n_trials):
         sim = TrialSimulation(
             participant, tables, context.controller,
@@ -83,8 +92,10 @@ def expected_cost(participant_seed: int, stiffness: Sequence[float], context: De
         keep = kept_samples(samples.time_s, discard_s)
         cost = trial_cost(samples.torque[keep][:, leg, :], samples.tracking_error[keep][:, leg, :],
                           applied.ravel(), weights)
-        total += cost.total
-    return total / n_trials
+        effort += cost.effort
+        tracking += cost.tracking
+        stiffness_term += cost.stiffness
+    return TrialCost(effort / n_trials, tracking / n_trials, stiffness_term / n_trials)
 
 
 def true_optimum(participant_seed: int, context: DeviceContext,
