@@ -301,7 +301,14 @@ def variability_results(studies: Sequence[StudyResult]) -> list[Result]:
     per = assisted.groupby(["study", "participant"])["mean"].mean().reset_index()
     between = per.groupby("study")["mean"].agg(lambda v: v.std(ddof=1) / v.mean()).to_numpy()
     w, b = float(np.median(within)), float(np.median(between))
+    wide = assisted.pivot_table(index=["study", "participant", "day"], columns="condition",
+                                values="mean")
+    gain = {c: float(np.median(wide[c] / wide["baseline"] - 1.0)) for c in ("best", "last_mean")}
     return [
+        Result("validation cost of the optimised controllers vs the baseline (reported)",
+               PAPER_FINDINGS,
+               f"best {100 * gain['best']:+.0f} %, last mean {100 * gain['last_mean']:+.0f} % "
+               f"(median over participant-days)", None),
         Result("within-participant CV of the cost (3 validation rounds, same controller "
                "and day): median ≥ 5 %", PAPER_VARIABILITY,
                f"median {_pct(w)} (10–90 %: {_pct(np.percentile(within, 10))}–"

@@ -46,6 +46,9 @@ STRIDE_HARMONICS = 2
 #: path's loading-response hairpin would otherwise trap the closest point.
 HEEL_STRIKE_TAPER = ((0.84, 0.94), (0.10, 0.20))  # (fade-out start, end), (fade-in start, end)
 
+#: Parameters that are (hip, knee) pairs even where a model gives them one range.
+PER_JOINT = ("mismatch_deg",)
+
 Ranges = dict[str, tuple[float, float] | tuple[tuple[float, float], tuple[float, float]]]
 
 #: The ``guidance`` model's (low, high) of each parameter; pairs are (hip, knee).
@@ -83,7 +86,20 @@ GUIDANCE_RANGES: Ranges = {
 }
 
 #: The ``tracking`` model's ranges (the default; see the module docstring).
-TRACKING_RANGES: Ranges = dict(GUIDANCE_RANGES)
+TRACKING_RANGES: Ranges = {
+    **GUIDANCE_RANGES,
+    # the residual of the participant's own visual tracking, RMS per joint (hip, knee)
+    "mismatch_deg": ((3.5, 6.0), (5.0, 8.0)),
+    # the device's firmness helps them find the path: the residual falls by up to this
+    "guidance_max": (0.5, 0.7),
+    "guidance_stiffness": ((30.0, 60.0), (80.0, 150.0)),
+    "comfort_stiffness": ((150.0, 250.0), (280.0, 380.0)),
+    "discomfort_gain": (1.0, 2.0),
+    # motor learning: the fraction of the residual that practice removes
+    "learnable": (0.5, 0.7),
+    # concentration: the trial's behavioural state (AR(1) in log-amplitude of the residual)
+    "behaviour_sd": (0.06, 0.12),
+}
 
 #: The human models, by the name ``participant.model`` selects.
 MODELS: dict[str, Ranges] = {"tracking": TRACKING_RANGES, "guidance": GUIDANCE_RANGES}
@@ -113,7 +129,7 @@ class Participant:
     swing_factor: tuple[float, float]
     damping: tuple[float, float]
     stiffening_deg: float
-    mismatch_deg: float
+    mismatch_deg: tuple[float, float]
     stride_sd_deg: float
     cocontraction_gain: float
     cocontraction_strides: float
@@ -137,7 +153,8 @@ class Participant:
         phase = np.asarray(phase, dtype=float)
         basis = fourier_basis(phase, MISMATCH_HARMONICS)
         shape = np.einsum("nb,jb->nj", basis, self.mismatch_shape[leg])  # no BLAS
-        return np.radians(self.mismatch_deg) * heel_strike_taper(phase)[:, None] * shape
+        amplitude = np.radians(np.asarray(self.mismatch_deg, dtype=float))
+        return amplitude * heel_strike_taper(phase)[:, None] * shape
 
 
 def heel_strike_taper(phase: np.ndarray) -> np.ndarray:
@@ -191,6 +208,8 @@ def draw_participant(seed: int, model: str = DEFAULT_MODEL) -> Participant:
         else:
             lo, hi = bounds  # type: ignore[misc]
             values[name] = float(rng.uniform(lo, hi))
+            if name in PER_JOINT:  # one draw, the same for both joints
+                values[name] = (values[name], values[name])
     shape = _shape(rng)
     shape.setflags(write=False)
     return Participant(seed=int(seed), model=model, mismatch_shape=shape, **values)  # type: ignore[arg-type]
