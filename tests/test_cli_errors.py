@@ -35,6 +35,7 @@ def test_unknown_participant_names_the_available_ones(cli: CLI) -> None:
     ("day=3", "day must be between 1 and protocol.days=2"),
     ("protocol.optimisation.discard_s=90", "protocol.optimisation.discard_s"),
     ("controller.dead_band_deg=-1", "controller.dead_band_deg"),
+    ("participant.model=nope", "participant.model must be 'tracking' or 'guidance'"),
     ("+cost.unknown_key=1", "unknown_key"),
     ("device=nonexistent", "unknown device 'nonexistent' (available: "),
     ("optimizer.foo=1", "unknown key optimizer.foo (optimizer has: name, preset"),

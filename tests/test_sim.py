@@ -13,28 +13,31 @@ import pytest
 
 from hilo_protocol.clock import SimulatedClock
 from hilo_protocol.controller import ControllerSettings
-from hilo_protocol.cost import CostWeights, kept_samples, trial_cost
+from hilo_protocol.cost import CostWeights, Normalisation, kept_samples, trial_cost
 from hilo_protocol.drivers.base import DeviceContext, DeviceLimits, SampleBlock, TrialCommand
 from hilo_protocol.drivers.sim import SimulatedExoskeleton
 from hilo_protocol.reference_path import NORMATIVE_FOURIER, path_from_fourier
 from hilo_protocol.sim import SimState, draw_participant, expected_cost, true_optimum
-from hilo_protocol.sim.participant import RANGES
+from hilo_protocol.sim.participant import MODELS
 from hilo_protocol.sim.truth import practised_state
 
 PATH = path_from_fourier(NORMATIVE_FOURIER, 1000)
 DEAD_BAND = np.radians(1.0)
+#: The paper's weights under the calibrated reading of Eq. 1 (the shipped config's).
+WEIGHTS = CostWeights(normalisation=Normalisation.SQUARED)
 FIELDS = ("time_s", "angle", "reference", "tracking_error", "torque", "phase")
 
 
 def make_context(seed: int = 1, trained_leg: str = "right", realtime: bool = False,
-                 clock: SimulatedClock | None = None, **options: object) -> DeviceContext:
+                 clock: SimulatedClock | None = None, model: str = "tracking",
+                 **options: object) -> DeviceContext:
     return DeviceContext(
         participant_id=f"P{seed}", participant_seed=seed, trained_leg=trained_leg,
         reference_path=PATH,
         controller=ControllerSettings(dead_band_rad=DEAD_BAND, critical_damping=10,
                                       torque_limit=40),
         limits=DeviceLimits(400, 40), rate_hz=100.0, clock=clock or SimulatedClock(),
-        realtime=realtime, options=dict(options),
+        realtime=realtime, options=dict(options), participant_model=model,
     )
 
 
@@ -57,7 +60,7 @@ def cost_of(result, trained_index: int = 1) -> float:
     s = result.samples
     keep = kept_samples(s.time_s, 15.0)
     return trial_cost(s.torque[keep][:, trained_index], s.tracking_error[keep][:, trained_index],
-                      result.stiffness.ravel(), CostWeights()).total
+                      result.stiffness.ravel(), WEIGHTS).total
 
 
 def assert_same_samples(a: SampleBlock, b: SampleBlock) -> None:
@@ -71,12 +74,15 @@ def test_participant_is_a_pure_function_of_its_seed():
     assert a.stride_time_s == b.stride_time_s
     assert np.array_equal(a.mismatch_shape, b.mismatch_shape)
     assert draw_participant(8).stride_time_s != a.stride_time_s
-    for name, bounds in RANGES.items():
-        value = getattr(a, name)
-        pairs = bounds if isinstance(bounds[0], tuple) else (bounds,)
-        values = value if isinstance(value, tuple) else (value,)
-        for v, (lo, hi) in zip(values, pairs, strict=True):
-            assert lo <= v <= hi, name
+    for model, ranges in MODELS.items():
+        person = draw_participant(7, model)
+        assert person.model == model
+        for name, bounds in ranges.items():
+            value = getattr(person, name)
+            pairs = bounds if isinstance(bounds[0], tuple) else (bounds, bounds)
+            values = value if isinstance(value, tuple) else (value, value)
+            for v, (lo, hi) in zip(values, pairs, strict=True):
+                assert lo <= v <= hi, (model, name)
 
 
 def test_restored_state_reproduces_the_next_trial_bit_for_bit():
@@ -300,3 +306,26 @@ def test_what_came_before_changes_the_cost_of_a_stiffness():
     guided = SimState.from_dict(after_some.state()["model"]).guidance[1]
     unguided = SimState.from_dict(after_none.state()["model"]).guidance[1]
     assert guided[1] < unguided[1]
+
+
+# -- the human models ----------------------------------------------------------------------
+def test_the_human_model_is_chosen_by_name():
+    tracking, guidance = draw_participant(3), draw_participant(3, "guidance")
+    assert tracking.model == "tracking" and guidance.model == "guidance"
+    assert tracking.mismatch_deg[1] > tracking.mismatch_deg[0]  # knee range above hip's
+    assert guidance.mismatch_deg[0] == guidance.mismatch_deg[1]  # one draw for both
+    # the two models of one seed share their random numbers: the same person, other
+    # assumptions
+    assert tracking.stride_time_s == guidance.stride_time_s
+    assert np.array_equal(tracking.mismatch_shape, guidance.mismatch_shape)
+    with pytest.raises(ValueError, match="unknown human model 'nope'"):
+        draw_participant(3, "nope")
+    costs = {}
+    for model in MODELS:
+        d = driver(3, model=model)
+        costs[model] = cost_of(d.run_trial(command(1)))
+        assert d.state()["human_model"] == model
+    assert costs["tracking"] != pytest.approx(costs["guidance"], rel=0.05)
+    ctx = make_context(3, model="guidance")
+    assert expected_cost(3, (200, 300), ctx, n_trials=1) == pytest.approx(
+        expected_cost(3, (200, 300), make_context(3), n_trials=1, model="guidance"))

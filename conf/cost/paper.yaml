@@ -5,8 +5,10 @@ w_stiffness: 0.1
 j_effort_nm: 40.0
 j_tracking_deg: 2.0
 j_stiffness_nm_per_rad: 400.0
-# as_printed: squared means over unsquared J (Eq. 1 as printed); squared: over J^2.
-normalisation: as_printed
+# squared: mean(u'u)/J1^2 and mean(dq'dq)/J2^2, the reading under which the scales make
+# "the magnitude of the costs comparable" (paper, Sec. II) and the simulator is
+# calibrated (docs/simulator.md); as_printed: over the unsquared J, as Eq. 1 prints it.
+normalisation: squared
 # trained: effort and tracking of the trained leg (the participant tracks with it);
 # both: of both legs. The stiffness term always sums all four joints, as printed.
 legs: trained

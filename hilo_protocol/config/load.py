@@ -87,7 +87,7 @@ def check_ranges(app: AppConfig) -> None:
     _require(bool(p.id.strip()), "participant.id", "a non-empty id", p.id)
     _require(_finite(p.untrained_stiffness) and p.untrained_stiffness >= 0,
              "participant.untrained_stiffness", "a number ≥ 0 Nm/rad", p.untrained_stiffness)
-    from hilo_protocol.sim.participant import MODELS
+    from hilo_protocol.sim import MODELS
 
     _require(p.model in MODELS, "participant.model", " or ".join(repr(m) for m in MODELS),
              p.model)

@@ -148,7 +148,7 @@ class CostConfig:
     j_effort_nm: float = 40.0
     j_tracking_deg: float = 2.0
     j_stiffness_nm_per_rad: float = 400.0
-    normalisation: str = "as_printed"
+    normalisation: str = "squared"
     legs: CostLegs = CostLegs.trained
 
 

@@ -7,59 +7,64 @@ joint, at the device rate ``dt = 1/rate_hz``:
   start; the untrained leg runs half a cycle out of phase.
 * **Intention** ``q_h = Q(φ) + σ_eff·ε(φ) + g·A_eff·P(φ)``: the reference path ``Q``;
   per-stride variation ``ε`` (random coefficients per stride, blended smoothly between
-  strides); the participant's mismatch shape ``P`` (offset + 2 harmonics, RMS 1, faded out
-  around heel strike) of amplitude ``A_eff = A·(1 − learnable·x)·(1 + g_F·F)·e^b`` —
-  learning ``x`` shrinks it, fatigue ``F`` grows it (and ``σ_eff``), ``b`` is the trial's
-  AR(1) behavioural state — scaled by the guidance ``g`` (co-adaptation, below).
+  strides); the participant's personal deviation shape ``P`` (offset + 2 harmonics, RMS 1
+  per joint, faded out around heel strike) of amplitude (per joint)
+  ``A_eff = A·(1 − learnable·x)·(1 + g_F·F)·e^b`` — learning ``x`` shrinks it, fatigue
+  ``F`` grows it (and ``σ_eff``), ``b`` is the trial's AR(1) behavioural state
+  (concentration) — scaled by ``g`` (co-adaptation, below).
 * **Human.** A spring–damper with inertia around the intention, with inverse-dynamics
   feed-forward of the intended motion (unassisted, the participant walks exactly their
   intention): ``I·(q̈ − q̈_h) = m·k_h(φ)·(1 + (Δ/Δ_s)²)·Δ − B_h·Δ̇ + u``, ``Δ = q_h − q``;
   ``k_h`` is lower in swing, ``m`` is co-contraction, and the stiffening ``(Δ/Δ_s)²`` keeps
-  a saturated device from dragging the participant far from their intention. The
-  participant never corrects on the path error itself (they cannot see it; such a
-  correction makes ``K → 0`` optimal, SIMULATION.md caution 2).
-* **Exoskeleton.** The paper's path controller: reference point = closest point of the
-  path (:mod:`hilo_protocol.sim.path_search`), ``Δq`` = dead band of ``q_ref − q`` per
-  joint, ``u = K·Δq + B·(Δq_n − Δq_{n−1})/dt``, ``B = c_cr·√K``, saturated at the torque
-  limit. A trial with ``assisted = False`` applies no torque at all.
-* **Integration.** Backward (implicit) Euler, linearised once per sample around a
-  predictor (path projection and dead-band set taken at the predictor, re-solved once if
-  the set changed at the solution). ``B = 10·√K`` reaches 200 N·m·s/rad, and an explicit
-  100 Hz loop on a 0.3–1.5 kg·m² limb is unstable for ``B·dt/I > 2``; the implicit step
-  is what a device whose impedance loop runs faster than the 100 Hz host loop does. The
-  recorded torque is Eq. 4 evaluated on the recorded errors.
+  a saturated device from dragging the participant far from their intention. One
+  backward-Euler step per sample with the device's torque held over it.
+* **Exoskeleton.** The one sampled-data path controller (:mod:`hilo_protocol.controller`,
+  inlined in the kernel): closest point of the path, dead band, ``u = K·Δq + B·Δq̇`` with
+  a low-pass-filtered backward difference, ``B = c_cr·√K``, saturated, held over the
+  period. A trial with ``assisted = False`` applies no torque at all.
 * **Co-adaptation, once per stride of each leg and joint.** The felt stiffness follows
-  the joint's stiffness over :data:`FELT_STIFFNESS_STRIDES` (0 when unassisted); the
-  guidance ``g → 1 − g_max·(1 − exp(−K_felt/K_g))`` over ``guidance_strides`` — the
-  participant yields to a device that feels firm and follows it, dropping up to
-  ``g_max`` of their mismatch (not of their stride-to-stride variation); co-contraction
+  the joint's stiffness over :data:`FELT_STIFFNESS_STRIDES` (0 when unassisted);
+  ``g → 1 − g_max·(1 − exp(−K_felt/K_g))`` over ``guidance_strides``; co-contraction
   ``m → 1 + g_m·u_rms/10 Nm + d·max(0, K_felt − K_c)/K_c`` over a few strides, from the
   torque felt and against a device stiffer than the comfort limit ``K_c`` (the paper's
   reason for its stiffness term). ``g`` carries over from trial to trial and through
   breaks, so the cost of a stiffness depends on what came before.
 
-Between trials (:class:`SimState`): two-state learning (Smith, Ghazizadeh & Shadmehr
-2006) per whole minute walked; fatigue ``dF/dt = (1 − F)/τ_walk`` while walking (also
-within a trial) and ``−F/τ_rest`` at rest; co-contraction relaxes at rest; overnight the
-fast learning state, fatigue and co-adaptation reset and 90 % of the slow state is kept.
+Between trials (:class:`SimState`): two-state motor learning (Smith, Ghazizadeh &
+Shadmehr 2006) per whole minute walked; fatigue ``dF/dt = (1 − F)/τ_walk`` while walking
+(also within a trial) and ``−F/τ_rest`` at rest; co-contraction relaxes at rest; overnight
+the fast learning state, fatigue and co-adaptation reset and 90 % of the slow state is
+kept.
 
-Why (calibration with the paper's controller and cost defaults, ``c_cr = 10``, 40 Nm,
-``w = [3, 1, 0.1]``, ``J = [40 Nm, 2°, 400 Nm/rad]`` as printed, 1° dead band): with
-``c_cr = 10`` in SI units the damping makes the device's impedance at gait frequencies
-``|K + jω·10√K|`` ≈ 500–1000 Nm/rad, far above the break-even of Eq. 1 as printed,
-``√((w2/J2)·(180/π)² / (w1/J1))`` ≈ 148 Nm/rad; and an error vector that follows the
-curved path rotates (up to 20 rad/s at the normative path's corners), which the damping
-turns into torque. For a passive participant of any stiffness, every error beyond the
-dead band then costs more effort than correcting it gains: ``K → 0`` is optimal
-(SIMULATION.md caution 1; verified for stiffness, damping, inertia and mismatch shapes
-over wide ranges). The benefit of stiffness in this model is therefore behavioural —
-the guidance co-adaptation — and its cost the damping-dominated effort, the residual
-error's torque and co-contraction beyond the comfort limit; the interior, knee-higher
-optimum comes from ``K_g`` and ``K_c`` being larger at the knee (see
-:data:`~hilo_protocol.sim.participant.RANGES`). The mismatch fades out around heel
-strike because the normative path's loading-response hairpin (radius 0.2° at 97 % of the
-cycle) captures the closest point of any participant whose knee extends further — the
-paper adjusted its path to each subject there.
+**Two human models** share these equations and differ in what the terms stand for and in
+their parameter ranges (:data:`~hilo_protocol.sim.participant.MODELS`,
+``participant.model``; docs/simulator.md):
+
+* ``tracking`` (the default). The participant sees their pose and the reference path on
+  the feedback screen and tries to track it (the paper's task). ``A·P`` is the residual
+  of their own visual tracking (hip 5–8°, knee 7–10° RMS before learning), ``σ·ε`` their
+  stride-to-stride variation (1–2°). The device pulls the pose towards the path against
+  the participant's impedance: it removes error beyond the dead band at a cost of effort
+  (mostly damping: with ``c_cr = 10`` the device's impedance at walking frequencies is
+  ``|K + jω·10√K|`` ≈ 300–1000 Nm/rad), and the participant co-contracts against the
+  torque they feel (gain 0.6–1, which flattens the landscape at high stiffness). A
+  firm device is also a haptic cue that helps them find the path: ``g`` removes up to
+  50–70 % of the residual, 63 % of that at ``K_g`` = 40–80 (hip) and 100–180 (knee)
+  Nm/rad; above their comfort stiffness (hip 150–250, knee 250–350) they resist.
+  Practice removes 60–80 % of the residual; concentration varies from trial to trial
+  (AR(1), SD 0.12–0.2 in log-amplitude). The optimum is interior, usually with the knee
+  above the hip and above ``K0`` — the knee's residual is larger and its cue needs a
+  firmer device — and ``K0`` costs only ~10 % more than it.
+* ``guidance`` (the model of earlier releases). The participant cannot see the path; a
+  mismatch of 4–8° RMS (both joints) and 0.3–0.9° stride variation; once the device
+  feels stiff they yield and drop 70–85 % of the mismatch (``K_g`` 40–90 / 70–140); it
+  was calibrated for Eq. 1 as printed (``cost.normalisation=as_printed``).
+
+The calibration (the targets, the sentences of the paper they come from, the measured
+values) is ``bench/bench_calibration.py`` and docs/simulator.md. The deviation fades out
+around heel strike because the normative path's loading-response hairpin (radius 0.2° at
+97 % of the cycle) captures the closest point of any participant whose knee extends
+further — the paper adjusted its path to each subject there.
 """
 
 from __future__ import annotations

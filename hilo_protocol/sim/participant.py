@@ -1,33 +1,39 @@
 """The virtual participant: fixed parameters drawn deterministically from an integer seed.
 
-Every scalar is drawn uniformly from its range in :data:`RANGES` (pairs are hip, knee),
-then the mismatch shapes, all from ``np.random.default_rng([seed, 0x5EED])``: the same
-seed is the same person on every machine and in every process.
+A human model (``participant.model``) is a set of parameter ranges,
+:data:`MODELS`: ``tracking`` (:data:`TRACKING_RANGES`, the default) and ``guidance``
+(:data:`GUIDANCE_RANGES`, the model of earlier releases); :mod:`hilo_protocol.sim.model`
+describes both. Every scalar is drawn uniformly from its range (pairs are hip, knee; a
+parameter in :data:`PER_JOINT` given one range takes one draw for both joints), in the
+order of :data:`GUIDANCE_RANGES`, then the deviation shapes, all from
+``np.random.default_rng([seed, 0x5EED])``: the same seed and model is the same person on
+every machine and in every process, and the two models of one seed share their
+random numbers (the same person under other assumptions).
 
-Units: radians, Nm/rad, Nm·s/rad, kg·m², seconds, unless a name says otherwise. The
-model they enter is described in :mod:`hilo_protocol.sim.model`.
+Units: radians, Nm/rad, Nm·s/rad, kg·m², seconds, unless a name says otherwise.
 
-Calibration choices (with the paper's controller and cost defaults and a 1° dead band):
+Calibration of ``tracking`` (``bench/bench_calibration.py``; the paper's controller and
+weights, ``cost.normalisation=squared``, 1° dead band; docs/simulator.md has the measured
+targets):
 
-* ``stiffness`` 60–150 (hip) and 60–110 (knee) Nm/rad in stance, lower in swing
-  (``swing_factor``): the design's prototype ranges, the knee raised from 30–90 so that
-  the residual error's own trade-off (``K* ≈ 21888/k`` Nm/rad for a static error) does not
-  push every knee optimum to the 400 Nm/rad bound.
-* ``inertia`` of limb + exoskeleton link + reflected actuator (hip 0.9–1.5, knee
-  0.25–0.5 kg·m²) with ``damping`` 2–6 / 0.5–2 Nm·s/rad; ``stiffening_deg`` 6–10° keeps a
-  saturated device from dragging the participant along the wrong part of the path.
-* ``mismatch_deg`` 4–8° RMS (the design suggested 8–14°, which with ``c_cr = 10`` makes
-  every trial torque-saturated); ``stride_sd_deg`` 0.3–0.9° (1–3° makes the cost a sum of
-  rare, large damping jolts, with a trial-to-trial CV of 40–80 %).
-* Guidance: ``guidance_max`` 0.70–0.85, half-stiffness ``guidance_stiffness`` 40–90
-  (hip) / 70–140 (knee) Nm/rad; comfort limit ``comfort_stiffness`` 100–200 / 200–300
-  Nm/rad with ``discomfort_gain`` 1–2. These place the optimum inside ``[0, 400]²`` with
-  the knee above the hip and 200 for most seeds (``hilo_protocol.sim.truth``).
-* ``behaviour_sd`` 0.02–0.05 (AR(1), ``behaviour_rho`` 0.5–0.8) and the stride noise give
-  a trial-to-trial cost CV of roughly 5–20 % (up to ~35 % for participants whose cost is
-  small).
-* Learning ``learnable`` 30–50 % of the mismatch; fatigue ``τ_walk`` 1–3 h, ``τ_rest``
-  5–20 min, ``fatigue_gain`` 0.4–1 (mismatch and variability × ``1 + gain·F``).
+* ``mismatch_deg`` hip 5–8°, knee 7–10° RMS and ``stride_sd_deg`` 1–2°: the residual and
+  the stride-to-stride variation of a first-time user tracking the path on the screen;
+  with the haptic cue ``guidance_max`` 0.5–0.7 they put the cost at ``K0`` at about ten
+  times the stiffness term (the paper's "approximately 10 %").
+* ``guidance_stiffness`` hip 40–80, knee 100–180 Nm/rad and ``comfort_stiffness`` hip
+  150–250, knee 250–350 Nm/rad: the interior optimum with the knee above the hip and
+  ``K0`` for most participants.
+* ``cocontraction_gain`` 0.6–1: the participant stiffens against the torque they feel,
+  which flattens the landscape (``K0`` within about 10 % of the optimum for the median
+  participant), so that a six-participant study seldom tells the controllers apart.
+* ``learnable`` 0.6–0.8 (two-state learning per minute, :data:`LEARNING_FAST`,
+  :data:`LEARNING_SLOW`, 90 % of the slow state kept overnight): familiarisation and
+  validation costs fall from day 1 to day 2 for nearly every participant.
+* ``behaviour_sd`` 0.12–0.2 (AR(1), ``behaviour_rho`` 0.5–0.8) with the stride noise: a
+  trial-to-trial cost CV of roughly 10–25 %.
+* The rest as in ``guidance``: stride time 1.1–1.5 s; inertia of limb + link + reflected
+  actuator hip 0.9–1.5, knee 0.25–0.5 kg·m²; human stiffness 60–150 / 60–110 Nm/rad in
+  stance, lower in swing; fatigue ``τ_walk`` 1–3 h, ``τ_rest`` 5–20 min, gain 0.4–1.
 """
 
 from __future__ import annotations
@@ -89,16 +95,22 @@ GUIDANCE_RANGES: Ranges = {
 TRACKING_RANGES: Ranges = {
     **GUIDANCE_RANGES,
     # the residual of the participant's own visual tracking, RMS per joint (hip, knee)
-    "mismatch_deg": ((3.5, 6.0), (5.0, 8.0)),
-    # the device's firmness helps them find the path: the residual falls by up to this
+    "mismatch_deg": ((5.0, 8.0), (7.0, 10.0)),
+    # stride-to-stride variation of their gait (not guided: the device corrects it)
+    "stride_sd_deg": (1.0, 2.0),
+    # haptic cue: a firm device helps them find the path, removing up to this fraction of
+    # the residual, 63 % of it at this felt stiffness (hip, knee)
     "guidance_max": (0.5, 0.7),
-    "guidance_stiffness": ((30.0, 60.0), (80.0, 150.0)),
-    "comfort_stiffness": ((150.0, 250.0), (280.0, 380.0)),
+    "guidance_stiffness": ((40.0, 80.0), (100.0, 180.0)),
+    # co-contraction against the torque they feel: m → 1 + gain · u_rms / 10 Nm
+    "cocontraction_gain": (0.6, 1.0),
+    # comfort: above this stiffness the participant co-contracts against the device
+    "comfort_stiffness": ((150.0, 250.0), (250.0, 350.0)),
     "discomfort_gain": (1.0, 2.0),
     # motor learning: the fraction of the residual that practice removes
-    "learnable": (0.5, 0.7),
+    "learnable": (0.6, 0.8),
     # concentration: the trial's behavioural state (AR(1) in log-amplitude of the residual)
-    "behaviour_sd": (0.06, 0.12),
+    "behaviour_sd": (0.12, 0.2),
 }
 
 #: The human models, by the name ``participant.model`` selects.

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hilo_protocol.cost import CostWeights, TrialCost, kept_samples, trial_cost
+from hilo_protocol.cost import CostWeights, Normalisation, TrialCost, kept_samples, trial_cost
 from hilo_protocol.drivers.base import DeviceContext
 from hilo_protocol.sim.model import SimState, learn_minute
 from hilo_protocol.sim.participant import Participant, draw_participant
@@ -65,12 +65,13 @@ def expected_terms(participant_seed: int, stiffness: Sequence[float], context: D
     """The mean weighted terms of Eq. 1 for the trained leg's ``stiffness`` = (hip, knee).
 
     The cost is the paper's, as the engine scores a trial: torque and tracking error of
-    the trained leg after ``discard_s``, and the sum of all four stiffnesses.
+    the trained leg after ``discard_s``, and the sum of all four stiffnesses; ``weights``
+    default to the paper's with the shipped ``normalisation=squared``.
     ``state`` defaults to :func:`practised_state`; the participant is taken as used to
     the stiffness (:func:`adapted_state`), and each trial starts from that same state.
     ``model`` is the human model (default: the context's ``participant_model``).
     """
-    weights = weights or CostWeights()
+    weights = weights or CostWeights(normalisation=Normalisation.SQUARED)  # the config's
     participant = draw_participant(participant_seed,
                                    model or context.participant_model)
     tables = PathTables.cached(context.reference_path)

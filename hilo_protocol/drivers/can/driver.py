@@ -121,7 +121,7 @@ class CanExoskeleton(DeviceDriver):
             path=ctx.reference_path, trained_index=ctx.trained_index, rate_hz=ctx.rate_hz,
             max_torque=ctx.limits.max_torque,
             lockstep=self.lockstep, options=o.simulated_firmware,
-            heartbeat_period_s=o.heartbeat_period_s)
+            heartbeat_period_s=o.heartbeat_period_s, participant_model=ctx.participant_model)
         self.firmware.start()
 
     def _connect(self) -> None:

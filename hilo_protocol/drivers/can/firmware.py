@@ -33,6 +33,7 @@ from hilo_protocol.drivers.can.layout import DEVICE_STATES, Layout
 from hilo_protocol.drivers.can.options import FirmwareFaults, FirmwareOptions
 from hilo_protocol.reference_path import ReferencePath
 from hilo_protocol.sim import (
+    DEFAULT_MODEL,
     PathTables,
     SimState,
     TrialSimulation,
@@ -56,10 +57,10 @@ class SimulatedFirmware:
     def __init__(self, layout: Layout, bus: can.BusABC, *, participant_seed: int,
                  path: ReferencePath, trained_index: int, rate_hz: float, max_torque: float,
                  lockstep: bool, options: FirmwareOptions,
-                 heartbeat_period_s: float) -> None:
+                 heartbeat_period_s: float, participant_model: str = DEFAULT_MODEL) -> None:
         self.layout = layout
         self.bus = bus
-        self.participant = draw_participant(participant_seed)
+        self.participant = draw_participant(participant_seed, participant_model)
         self.path = path
         self.tables = PathTables.cached(path)
         self.trained = trained_index
