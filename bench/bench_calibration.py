@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import json
 import logging
 import os
 import shutil
@@ -390,6 +391,11 @@ def markdown(results: Sequence[Result]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def load_results(path: Path | str) -> list[Result]:
+    """The results a ``--json`` run wrote."""
+    return [Result(**r) for r in json.loads(Path(path).read_text())["results"]]
+
+
 def text(results: Sequence[Result]) -> str:
     """The results as plain text, one block per target."""
     out = []
@@ -440,10 +446,16 @@ def main(argv: list[str] | None = None) -> int:
                     metavar="KEY=VALUE", help="a config override, e.g. cost.normalisation=squared")
     ap.add_argument("--markdown", action="store_true", help="print the markdown table")
     ap.add_argument("--optima", action="store_true", help="also print every true optimum")
+    ap.add_argument("--json", type=Path, default=None, metavar="PATH",
+                    help="also write the results and the run's settings as JSON")
     args = ap.parse_args(argv)
     results, info = measure(args.population, args.first_seed, args.studies, args.overrides,
                             args.grid_step, args.truth_trials, args.jobs)
     print(markdown(results) if args.markdown else text(results), end="")
+    if args.json is not None:
+        info = {**info, "optima": {str(k): list(v) for k, v in info["optima"].items()}}
+        args.json.write_text(json.dumps({"results": [dataclasses.asdict(r) for r in results],
+                                         "info": info}, indent=1))
     if args.optima:
         for seed, opt in info["optima"].items():
             print(f"V{seed}: optimum ({opt[0]:.0f}, {opt[1]:.0f})")
