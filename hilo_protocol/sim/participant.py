@@ -7,8 +7,7 @@ describes both. Every scalar is drawn uniformly from its range (pairs are hip, k
 parameter in :data:`PER_JOINT` given one range takes one draw for both joints), in the
 order of :data:`GUIDANCE_RANGES`, then the deviation shapes, all from
 ``np.random.default_rng([seed, 0x5EED])``: the same seed and model is the same person on
-every machine and in every process, and the two models of one seed share their
-random numbers (the same person under other assumptions).
+every machine and in every process.
 
 Units: radians, Nm/rad, Nm·s/rad, kg·m², seconds, unless a name says otherwise.
 
