@@ -54,7 +54,7 @@ their parameter ranges (:data:`~hilo_protocol.sim.participant.MODELS`,
   Practice removes 60–80 % of the residual; concentration varies from trial to trial
   (AR(1), SD 0.12–0.2 in log-amplitude). The optimum is interior, usually with the knee
   above the hip and above ``K0`` — the knee's residual is larger and its cue needs a
-  firmer device — and ``K0`` costs only ~10 % more than it.
+  firmer device.
 * ``guidance`` (the model of earlier releases). The participant cannot see the path; a
   mismatch of 4–8° RMS (both joints) and 0.3–0.9° stride variation; once the device
   feels stiff they yield and drop 70–85 % of the mismatch (``K_g`` 40–90 / 70–140); it

@@ -17,14 +17,14 @@ targets):
 
 * ``mismatch_deg`` hip 5–8°, knee 7–10° RMS and ``stride_sd_deg`` 1–2°: the residual and
   the stride-to-stride variation of a first-time user tracking the path on the screen;
-  with the haptic cue ``guidance_max`` 0.5–0.7 they put the cost at ``K0`` at about ten
-  times the stiffness term (the paper's "approximately 10 %").
+  with the haptic cue ``guidance_max`` 0.5–0.7 they make the stiffness term a median 13 %
+  of the cost at ``K0`` and 15 % at the optimum (the paper's "approximately 10 %").
 * ``guidance_stiffness`` hip 40–80, knee 100–180 Nm/rad and ``comfort_stiffness`` hip
   150–250, knee 250–350 Nm/rad: the interior optimum with the knee above the hip and
   ``K0`` for most participants.
 * ``cocontraction_gain`` 0.6–1: the participant stiffens against the torque they feel,
-  which flattens the landscape (``K0`` within about 10 % of the optimum for the median
-  participant), so that a six-participant study seldom tells the controllers apart.
+  which flattens the landscape, so that a six-participant study often does not tell the
+  controllers apart (10 of 20 simulated studies: a significant day effect only).
 * ``learnable`` 0.6–0.8 (two-state learning per minute, :data:`LEARNING_FAST`,
   :data:`LEARNING_SLOW`, 90 % of the slow state kept overnight): familiarisation and
   validation costs fall from day 1 to day 2 for nearly every participant.
