@@ -135,6 +135,18 @@ class Runs:
         self.log(f"analysis: {analysis_s:.0f} s")
         return StudyRun(data, report, result, study_s, analysis_s, machine())
 
+    # -- the calibration targets ---------------------------------------------------------
+    @cached_property
+    def calibration(self) -> list[Any]:
+        """bench/bench_calibration.py with its defaults (V1–V50, 20 studies), on 2 cores."""
+        import bench_calibration
+
+        self.log("calibration: bench_calibration (V1–V50 truth, 20 six-participant studies)")
+        started = time.monotonic()
+        results, _ = bench_calibration.measure(50, 1, 20, (), 50.0, 2, 2)
+        self.log(f"calibration: {time.monotonic() - started:.0f} s")
+        return results
+
     # -- the optimiser benchmark ----------------------------------------------------------
     def population(self, first_seed: int) -> bench_optimizers.Population:
         """bench/bench_optimizers.py on V<first_seed> … (``population`` participants)."""

@@ -1,14 +1,18 @@
-"""docs/simulator.md's generated blocks: the shipped participants' true optima, and the
-simulator's speed (measured, not checked).
-
-The calibration targets (bench/bench_calibration.py's ``markdown(results)``) are a block
-of their own, ``simulator-calibration``, wired in bench/regenerate_docs.py's registry.
-"""
+"""docs/simulator.md's generated blocks: the calibration targets
+(bench/bench_calibration.py), the shipped participants' true optima, and the simulator's
+speed (measured, not checked)."""
 
 from __future__ import annotations
 
 import numpy as np
 from docs_runs import Runs
+
+
+def calibration(runs: Runs) -> str:
+    """bench_calibration's table: target, paper sentence, measured value, pass/fail."""
+    import bench_calibration
+
+    return bench_calibration.markdown(runs.calibration)
 
 
 def optima(runs: Runs) -> str:

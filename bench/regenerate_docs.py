@@ -89,12 +89,10 @@ REGISTRY: dict[str, Entry] = {
     "simulator-optima": Entry(docs_simulator.optima, SIMULATOR, "true costs of S1–S6"),
     "simulator-speed": Entry(docs_simulator.speed, SIMULATOR, "bench_sim, bench_protocol",
                              checked=False),
-    # TODO(lead): wire the calibration targets once bench/bench_calibration.py lands:
-    #   "simulator-calibration": Entry(docs_simulator.calibration, SIMULATOR,
-    #                                  "bench_calibration"),
-    # with docs_simulator.calibration(runs) returning bench_calibration.markdown(results)
-    # for the results of its run (a cached Runs property, as Runs.optima), and the
-    # block's markers around the targets table in docs/simulator.md.
+    # docs/simulator.md: the calibration targets (~10 min on 2 cores; by hand, like the
+    # benchmark: `--check --only simulator-calibration`)
+    "simulator-calibration": Entry(docs_simulator.calibration, SIMULATOR,
+                                   "bench_calibration V1–V50, 20 studies"),
 }
 
 _BLOCK = re.compile(

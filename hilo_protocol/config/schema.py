@@ -79,6 +79,7 @@ class ParticipantConfig:
     trained_leg: Leg = MISSING
     untrained_stiffness: float = 50.0  # Nm/rad, constant on the other leg
     seed: int = MISSING  # the virtual person the simulator plays for this id
+    model: str = "tracking"  # the simulator's human model: tracking | guidance
     age: int | None = None
     mass_kg: float | None = None
     height_m: float | None = None
@@ -154,7 +155,7 @@ class CostConfig:
     j_effort_nm: float = 40.0
     j_tracking_deg: float = 2.0
     j_stiffness_nm_per_rad: float = 400.0
-    normalisation: str = "as_printed"
+    normalisation: str = "squared"
     legs: CostLegs = CostLegs.trained
 
 
