@@ -51,9 +51,24 @@ def limits(**overrides: Any) -> DeviceLimits:
     return DeviceLimits.from_config(cfg)
 
 
+#: Real-time timeouts long enough that a machine saturated by other work does not fault
+#: first (a test of what happens, not of how fast; the shipped timings are checked by the
+#: slow tests and measured by bench/bench_can_loop.py). Lock-step needs none of this: its
+#: timeouts count device periods.
+PATIENT_LIMITS: dict[str, Any] = {"state_timeout_s": 2.0, "loop_timeout_s": 0.5}
+PATIENT_OPTIONS: dict[str, Any] = {
+    "heartbeat_timeout_s": 3.0,
+    "simulated_firmware": {"command_timeout_s": 1.0, "host_heartbeat_timeout_s": 3.0}}
+
+
 def can_context(realtime: bool = False, rate_hz: float = 100.0, seed: int = 1,
-                limit_overrides: dict[str, Any] | None = None, **options: Any) -> DeviceContext:
-    """A context for the ``can`` driver on a fresh virtual channel."""
+                limit_overrides: dict[str, Any] | None = None, patient: bool = False,
+                **options: Any) -> DeviceContext:
+    """A context for the ``can`` driver on a fresh virtual channel (``patient``: the
+    timeouts of :data:`PATIENT_LIMITS` and :data:`PATIENT_OPTIONS` unless overridden)."""
+    if patient:
+        limit_overrides = {**PATIENT_LIMITS, **(limit_overrides or {})}
+        options = merge(PATIENT_OPTIONS, options)
     opts = merge(profile()["options"], {"channel": f"hilo-test-{os.getpid()}-{next(_channels)}",
                                         **options})
     return DeviceContext(

@@ -1,4 +1,9 @@
-"""Shared fixtures: run the real CLI as a subprocess, in a temporary working folder."""
+"""Shared fixtures: run the real CLI as a subprocess, in a temporary working folder.
+
+Hypothesis runs without its per-example deadline and without the "too slow" health check:
+the properties here are about values, not speed, and the suite must pass on a machine
+saturated by other work (.ci/run runs it that way). Speed is bench/'s business.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +15,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+settings.register_profile("hilo", deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("hilo")
 
 
 def cli_command() -> list[str]:

@@ -4,6 +4,13 @@ The documented outcomes are the table in docs/can.md ("Faults and what follows")
 delayed and duplicated frames are counted and the trial completes; a silent device, bus
 errors, an exception or a stall in the host loop, an emergency stop, the device's own
 command timeout and a lost heartbeat end in the safe state with the fault latched.
+
+Load. The default tests do not depend on the machine's speed: in lock-step every timeout
+counts device periods, and they assert counts of periods and frames (a logger on the bus
+sees them); in real time they use :data:`~tests.can_helpers.PATIENT_LIMITS` unless a
+timeout is what they test, and then they wait for its fault rather than for a time. The
+real-time guarantees in seconds (a fault within its timeout + 10 ms) are the ``slow``
+variants, run by CI on its own and measured by bench/bench_can_loop.py.
 """
 
 from __future__ import annotations
@@ -18,18 +25,30 @@ import numpy as np
 import pytest
 
 from hilo_protocol.drivers.can.driver import CanExoskeleton
+from hilo_protocol.drivers.can.firmware import SimulatedFirmware
 from hilo_protocol.drivers.can.loop import HostLoop
 from hilo_protocol.drivers.can.options import FirmwareFaults
 from hilo_protocol.drivers.safety import Fault, FaultKind
 from hilo_protocol.errors import DeviceFault, UserError
 from tests.can_helpers import BusMonitor, can_context, command
 
+#: A hang guard (seconds): a test waiting for an event fails after this, never a deadline.
+HANG_S = 10.0
+#: Pacings of a test whose real-time variant asserts a time in seconds (CI's slow stage).
+PACINGS = [pytest.param(False, id="lockstep"),
+           pytest.param(True, id="realtime", marks=pytest.mark.slow)]
+
 
 class Rig:
-    """A CAN driver with its simulated firmware, faults heard with their time."""
+    """A CAN driver with its simulated firmware, faults heard with their time.
 
-    def __init__(self, realtime: bool = True, **options: Any) -> None:
-        self.ctx = can_context(realtime=realtime, **options)
+    In real time it is ``patient`` (timeouts a busy machine does not reach) unless told.
+    """
+
+    def __init__(self, realtime: bool = True, patient: bool | None = None, **options: Any
+                 ) -> None:
+        self.ctx = can_context(realtime=realtime,
+                               patient=realtime if patient is None else patient, **options)
         self.driver = CanExoskeleton(self.ctx)
         self.driver.start_day(1, None)
         self.faults: list[tuple[float, Fault]] = []
@@ -43,6 +62,13 @@ class Rig:
     def first_fault(self) -> tuple[float, Fault]:
         assert self.faults, "no fault latched"
         return self.faults[0]
+
+    def wait_fault(self) -> Fault:
+        """The first fault, once one is latched (a hang guard, not a deadline)."""
+        end = time.monotonic() + HANG_S
+        while not self.faults and time.monotonic() < end:
+            time.sleep(0.01)
+        return self.first_fault()[1]
 
     def close(self) -> None:
         self.driver.close()
@@ -71,8 +97,11 @@ def test_dropped_frames_are_counted_and_the_trial_completes(drop: float, realtim
         result = r.driver.run_trial(command(2.0))
         d = result.diagnostics
         assert result.completed, result.fault
-        missing = d["incomplete_ticks"] + d["lost_ticks"]
-        assert missing > 0 and d["ticks"] + d["lost_ticks"] + d["skipped_ticks"] == 200
+        if realtime:  # the tick goes on without the missing frames
+            assert d["incomplete_ticks"] + d["lost_ticks"] > 0
+        else:  # lock-step asks for them again: every tick complete, whatever the timing
+            assert d["resyncs"] > 0 and d["incomplete_ticks"] == 0
+        assert d["ticks"] + d["lost_ticks"] + d["skipped_ticks"] == 200
         assert r.firmware.stats["dropped"] > 0 and r.firmware.stats["dropped_received"] > 0
         assert_within_limits(r)
     finally:
@@ -86,17 +115,23 @@ def test_delayed_frames_are_late_and_the_trial_completes(rig: Rig) -> None:
     assert result.diagnostics["late_frames"] > 0 and rig.firmware.stats["delayed"] > 0
 
 
-def test_frames_delayed_past_the_state_timeout_end_in_the_safe_state(rig: Rig) -> None:
-    start = time.perf_counter()
-    rig.inject(delay=1.0, delay_s=0.3)
-    result = rig.driver.run_trial(command(5.0))
-    at, fault = rig.first_fault()
-    assert not result.completed and fault.kind == FaultKind.joint_state_timeout
-    assert at - start < rig.ctx.limits.state_timeout_s + 0.05
+@pytest.mark.slow
+def test_frames_delayed_past_the_state_timeout_end_in_the_safe_state() -> None:
+    r = Rig(patient=False)
+    try:
+        start = time.perf_counter()
+        r.inject(delay=1.0, delay_s=0.3)
+        result = r.driver.run_trial(command(5.0))
+        at, fault = r.first_fault()
+        assert not result.completed and fault.kind == FaultKind.joint_state_timeout
+        assert at - start < r.ctx.limits.state_timeout_s + 0.05
+    finally:
+        r.close()
 
 
+@pytest.mark.slow
 def test_the_device_refuses_commands_answering_stale_states() -> None:
-    r = Rig(limit_overrides={"state_timeout_s": 1.0})  # the host tolerates the delay ...
+    r = Rig(patient=False, limit_overrides={"state_timeout_s": 1.0})  # the host tolerates ...
     try:
         r.inject(delay=1.0, delay_s=0.3)
         start = time.perf_counter()
@@ -117,9 +152,35 @@ def test_duplicated_frames_are_counted_once(rig: Rig) -> None:
 
 
 # -- the device says nothing ---------------------------------------------------------------
-@pytest.mark.parametrize("realtime", [True, False])
-def test_a_silent_device_is_a_fault_within_the_state_timeout(realtime: bool) -> None:
-    r = Rig(realtime=realtime)
+def test_a_silent_device_is_a_fault_after_the_state_timeout_in_device_periods() -> None:
+    r = Rig(realtime=False)
+    monitor = BusMonitor(r.driver.options.channel)
+    try:
+        r.inject(silent_after_s=0.5)
+        result = r.driver.run_trial(command(30.0))
+        _, fault = r.first_fault()
+        assert not result.completed and fault.kind == FaultKind.joint_state_timeout
+        assert "of device time" in fault.message
+        assert r.driver.faulted and r.firmware.wait_idle(HANG_S)  # the safe state reached it
+        # as a logger on the bus sees it: after the last joint state, the host asked for
+        # exactly the periods of the state timeout (plus the one that went unanswered
+        # first), then sent the safe state
+        seen = monitor.poll()
+        first_safe = next(s.index for s in seen if s.message == "TorqueCommand"
+                          and s.is_safe_state)
+        last_state = max(s.index for s in seen[:first_safe] if s.message == "JointState")
+        asked = [s for s in seen[last_state:first_safe] if s.message == "Sync"]
+        assert len(asked) == round(r.ctx.limits.state_timeout_s * r.ctx.rate_hz) + 1
+        refused = r.driver.run_trial(command(1.0))
+        assert not refused.completed and "re-arm" in (refused.fault or "")
+    finally:
+        monitor.close()
+        r.close()
+
+
+@pytest.mark.slow
+def test_a_silent_device_is_a_fault_within_the_state_timeout() -> None:
+    r = Rig(realtime=True, patient=False)
     try:
         r.inject(silent_after_s=0.5)
         result = r.driver.run_trial(command(30.0))
@@ -135,12 +196,27 @@ def test_a_silent_device_is_a_fault_within_the_state_timeout(realtime: bool) -> 
         r.close()
 
 
-def test_a_device_silent_between_trials_loses_its_heartbeat(rig: Rig) -> None:
-    rig.inject(silent_after_s=0.0)
-    time.sleep(rig.driver.options.heartbeat_timeout_s + 0.1)
-    _, fault = rig.first_fault()
-    assert fault.kind == FaultKind.heartbeat_timeout
-    assert not rig.driver.run_trial(command(1.0)).completed
+def test_a_device_silent_between_trials_loses_its_heartbeat() -> None:
+    r = Rig(realtime=True, heartbeat_timeout_s=0.5)  # wall time: nothing else counts here
+    try:
+        r.inject(silent_after_s=0.0)
+        fault = r.wait_fault()
+        assert fault.kind == FaultKind.heartbeat_timeout
+        assert not r.driver.run_trial(command(1.0)).completed
+    finally:
+        r.close()
+
+
+@pytest.mark.slow
+def test_a_device_silent_between_trials_loses_its_heartbeat_in_time() -> None:
+    r = Rig(realtime=True, patient=False)
+    try:
+        r.inject(silent_after_s=0.0)
+        time.sleep(r.driver.options.heartbeat_timeout_s + 0.1)
+        _, fault = r.first_fault()
+        assert fault.kind == FaultKind.heartbeat_timeout
+    finally:
+        r.close()
 
 
 def test_a_device_that_never_answers_is_one_clear_error() -> None:
@@ -151,12 +227,17 @@ def test_a_device_that_never_answers_is_one_clear_error() -> None:
 
 
 # -- bus errors ------------------------------------------------------------------------------
-def test_a_burst_of_error_frames_is_a_bus_error(rig: Rig) -> None:
-    rig.inject(error_frames=0.5, seed=6)
-    result = rig.driver.run_trial(command(5.0))
-    _, fault = rig.first_fault()
-    assert not result.completed and fault.kind == FaultKind.bus_error
-    assert result.diagnostics["error_frames"] > rig.driver.options.error_frame_limit
+@pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
+def test_a_burst_of_error_frames_is_a_bus_error(realtime: bool) -> None:
+    r = Rig(realtime=realtime)  # (lock-step: error frames per second of device time)
+    try:
+        r.inject(error_frames=0.5, seed=6)
+        result = r.driver.run_trial(command(5.0))
+        _, fault = r.first_fault()
+        assert not result.completed and fault.kind == FaultKind.bus_error
+        assert result.diagnostics["error_frames"] > r.driver.options.error_frame_limit
+    finally:
+        r.close()
 
 
 def test_a_failed_send_is_a_bus_error_and_the_safe_state(rig: Rig, monkeypatch: pytest.MonkeyPatch
@@ -174,16 +255,18 @@ def test_a_failed_send_is_a_bus_error_and_the_safe_state(rig: Rig, monkeypatch: 
     result = rig.driver.run_trial(command(3.0))
     _, fault = rig.first_fault()
     assert not result.completed and fault.kind == FaultKind.bus_error
-    time.sleep(0.05)
-    assert not rig.firmware.enabled  # the safe state's frames went out after the failure
+    assert rig.firmware.wait_idle(HANG_S)  # the safe state's frames went out after the failure
+    assert not rig.firmware.enabled
 
 
 # -- the host loop itself ------------------------------------------------------------------
-def test_an_exception_in_the_host_loop_is_a_fault_not_silence(rig: Rig,
+@pytest.mark.parametrize("realtime", PACINGS)
+def test_an_exception_in_the_host_loop_is_a_fault_not_silence(realtime: bool,
                                                                monkeypatch: pytest.MonkeyPatch
                                                                ) -> None:
     original = HostLoop.process
     raised: list[float] = []
+    faulted_before: list[bool] = []
 
     def process(self: HostLoop, run: Any, tick: Any) -> None:
         if tick.index == 50:
@@ -192,16 +275,35 @@ def test_an_exception_in_the_host_loop_is_a_fault_not_silence(rig: Rig,
         original(self, run, tick)
 
     monkeypatch.setattr(HostLoop, "process", process)
-    result = rig.driver.run_trial(command(5.0))
-    at, fault = rig.first_fault()
-    assert not result.completed and fault.kind == FaultKind.loop_crashed
-    assert "ZeroDivisionError" in fault.message and at - raised[0] < 0.01
-    time.sleep(0.05)
-    assert not rig.firmware.enabled and not rig.driver.loop.thread.is_alive()
+    r = Rig(realtime=realtime, patient=False)
+    try:
+        r.driver.add_fault_listener(lambda f: faulted_before.append(
+            r.driver.loop.thread is threading.current_thread()))
+        result = r.driver.run_trial(command(5.0))
+        at, fault = r.first_fault()
+        assert not result.completed and fault.kind == FaultKind.loop_crashed
+        assert "ZeroDivisionError" in fault.message
+        assert faulted_before[0]  # latched by the loop's own thread as it fell, not later
+        if realtime:
+            assert at - raised[0] < 0.01
+        r.driver.loop.thread.join(HANG_S)
+        assert r.firmware.wait_idle(HANG_S)
+        assert not r.firmware.enabled and not r.driver.loop.thread.is_alive()
+    finally:
+        r.close()
 
 
-def test_a_stalled_host_loop_is_caught_by_the_watchdog(rig: Rig,
-                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.slow
+def test_a_stalled_host_loop_is_caught_by_the_watchdog_in_time(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    rig = Rig(realtime=True, patient=False)
+    try:
+        _stalled_loop_in_time(rig, monkeypatch)
+    finally:
+        rig.close()
+
+
+def _stalled_loop_in_time(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
     original = HostLoop.process
     stalled: list[float] = []
 
@@ -224,11 +326,25 @@ def test_a_stalled_host_loop_is_caught_by_the_watchdog(rig: Rig,
 
 
 # -- emergency stops and the device's own protections -------------------------------------
-def test_the_device_emergency_stop_latches_until_released_and_re_armed(rig: Rig) -> None:
-    timer = threading.Timer(0.3, rig.firmware.press_estop)
-    timer.start()
-    result = rig.driver.run_trial(command(5.0))
-    timer.join()
+@pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
+def test_the_device_emergency_stop_latches_until_released_and_re_armed(realtime: bool
+                                                                       ) -> None:
+    r = Rig(realtime=realtime)
+    try:
+        _estop_latches(r)
+    finally:
+        r.close()
+
+
+def _estop_latches(rig: Rig) -> None:
+    pressed: list[int] = []
+
+    def press(_block: Any) -> None:  # after the first second of the trial, device time
+        if not pressed:
+            pressed.append(1)
+            rig.firmware.press_estop()
+
+    result = rig.driver.run_trial(command(5.0), press)
     _, fault = rig.first_fault()
     assert not result.completed and fault.kind == FaultKind.emergency_stop
     assert fault.source == "device"
@@ -240,8 +356,17 @@ def test_the_device_emergency_stop_latches_until_released_and_re_armed(rig: Rig)
     assert rig.driver.run_trial(command(0.5)).completed
 
 
-def test_the_device_times_out_when_commands_stop(rig: Rig, monkeypatch: pytest.MonkeyPatch
-                                                 ) -> None:
+@pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
+def test_the_device_times_out_when_commands_stop(realtime: bool,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    rig = Rig(realtime=realtime)
+    try:
+        _device_times_out(rig, monkeypatch)
+    finally:
+        rig.close()
+
+
+def _device_times_out(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
     original = CanExoskeleton.send_commands
 
     def send_commands(self: CanExoskeleton, frames: Any, run: Any) -> bool:
@@ -269,21 +394,81 @@ def test_the_device_times_out_when_commands_stop(rig: Rig, monkeypatch: pytest.M
         monitor.close()
 
 
-def test_a_device_that_does_not_enable_is_a_fault(rig: Rig) -> None:
-    rig.inject(drop_commands=1.0)  # it never hears Control(Enable=1)
-    start = time.perf_counter()
-    result = rig.driver.run_trial(command(5.0))
-    at, fault = rig.first_fault()
-    assert not result.completed and fault.kind == FaultKind.device_fault
-    assert "did not enable" in fault.message and at - start < 0.2
-
-
-def test_the_device_times_out_without_a_host_heartbeat() -> None:
-    r = Rig(messages={"host_heartbeat": None})
+@pytest.mark.parametrize("patient", [True, pytest.param(False, marks=pytest.mark.slow)],
+                         ids=["patient", "in_time"])
+def test_a_device_that_does_not_enable_is_a_fault(patient: bool) -> None:
+    rig = Rig(realtime=True, patient=patient)  # (a real-time device streams disabled)
     try:
-        result = r.driver.run_trial(command(5.0))
+        rig.inject(drop_commands=1.0)  # it never hears Control(Enable=1)
+        start = time.perf_counter()
+        result = rig.driver.run_trial(command(5.0))
+        at, fault = rig.first_fault()
+        assert not result.completed and fault.kind == FaultKind.device_fault
+        assert "did not enable" in fault.message
+        if not patient:
+            assert at - start < 0.2
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
+def test_the_device_times_out_without_a_host_heartbeat(realtime: bool) -> None:
+    r = Rig(realtime=realtime, messages={"host_heartbeat": None})
+    try:
+        result = r.driver.run_trial(command(8.0))
         _, fault = r.first_fault()
         assert not result.completed and "HOST_HEARTBEAT_TIMEOUT" in fault.message
         assert np.all(r.firmware.command == 0)
+        if not realtime:  # in device periods: just past the device's heartbeat timeout
+            assert len(result.samples) == r.firmware.heartbeat_timeout_ticks + 1
     finally:
         r.close()
+
+
+# -- lock-step: simulated time is not wall time --------------------------------------------
+def stalls(monkeypatch: pytest.MonkeyPatch, stall_s: float) -> list[str]:
+    """Stall the host loop and the simulated device, each for ``stall_s`` of wall time,
+    several times a trial (longer than every timeout); returns what stalled, in order."""
+    original_process, original_tick = HostLoop.process, SimulatedFirmware._tick
+    happened: list[str] = []
+
+    def process(self: HostLoop, run: Any, tick: Any) -> None:
+        if tick.index in (20, 60):
+            happened.append("host")
+            time.sleep(stall_s)
+        original_process(self, run, tick)
+
+    def tick(self: SimulatedFirmware) -> None:
+        if self.enabled and self.legs is not None and self.tick_count % 100 == 40:
+            happened.append("device")
+            time.sleep(stall_s)
+        original_tick(self)
+
+    monkeypatch.setattr(HostLoop, "process", process)
+    monkeypatch.setattr(SimulatedFirmware, "_tick", tick)
+    return happened
+
+
+def test_in_lockstep_stalls_longer_than_every_timeout_are_no_fault(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    reference = Rig(realtime=False)
+    try:
+        expected = reference.driver.run_trial(command(1.5))
+    finally:
+        reference.close()
+    rig = Rig(realtime=False)
+    try:
+        limits, o = rig.ctx.limits, rig.driver.options
+        stall_s = 1.5 * max(limits.loop_timeout_s, limits.state_timeout_s,
+                            o.simulated_firmware.command_timeout_s)
+        happened = stalls(monkeypatch, stall_s)
+        result = rig.driver.run_trial(command(1.5))
+        assert happened.count("host") == 2 and happened.count("device") >= 1
+        assert result.completed and not rig.faults, rig.faults
+        assert rig.driver.watchdog is not None and rig.driver.watchdog.tripped is None
+        # and the samples are those of the run that never stalled, to the bit
+        assert np.array_equal(result.samples.angle, expected.samples.angle)
+        assert np.array_equal(result.samples.torque, expected.samples.torque)
+        assert result.diagnostics["incomplete_ticks"] == 0
+    finally:
+        rig.close()

@@ -37,8 +37,6 @@ from tests.can_helpers import DBC, BusMonitor, Seen, can_context, command
 
 #: Generous bounds on waiting for an event, so a hung test fails instead of hanging.
 HANG_S = 10.0
-#: Timeouts long enough that a loaded machine does not fault first (the stalls are longer).
-PATIENT = {"state_timeout_s": 1.0, "loop_timeout_s": 0.3}
 #: Profiles that differ in what a torque command carries (the guarantee holds on each).
 PROFILES = {
     "generic": {},
@@ -91,7 +89,9 @@ class Device:
 
     def step(self, counter: int, torque: float, enable: int = 1,
              command_counter: int | None = None) -> dict[int, Seen]:
-        """One period: a command per joint answering ``counter``, then Sync(counter)."""
+        """One period: a command per joint answering ``counter``, the host's heartbeat (in
+        lock-step the device counts its timeout in periods), then Sync(counter)."""
+        self.host.bus.send(encode("HostHeartbeat", State=1))
         for joint in range(4):
             self.host.bus.send(encode("TorqueCommand", joint, Torque=torque, Enable=enable,
                                       Counter=counter if command_counter is None
@@ -201,8 +201,8 @@ def lose_disable_frames(driver: CanExoskeleton, monkeypatch: pytest.MonkeyPatch)
 def test_zero_torque_within_one_period_after_an_angle_fault_without_the_control_frame(
         profile: str, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(can_driver, "SimulatedFirmware", OutOfRangeFirmware)
-    driver = CanExoskeleton(can_context(limit_overrides={"ramp_s": 0.0, **PATIENT},
-                                        **PROFILES[profile]))
+    driver = CanExoskeleton(can_context(limit_overrides={"ramp_s": 0.0},
+                                        **PROFILES[profile]))  # (lock-step: no timing)
     monitor = BusMonitor(driver.options.channel)
     try:
         driver.start_day(1, None)
@@ -241,8 +241,8 @@ def test_zero_torque_within_one_period_after_an_angle_fault_without_the_control_
 def test_in_real_time_the_next_period_applies_zero_torque(monkeypatch: pytest.MonkeyPatch
                                                           ) -> None:
     monkeypatch.setattr(can_driver, "SimulatedFirmware", OutOfRangeFirmware)
-    driver = CanExoskeleton(can_context(realtime=True,
-                                        limit_overrides={"ramp_s": 0.0, **PATIENT}))
+    driver = CanExoskeleton(can_context(realtime=True, patient=True,
+                                        limit_overrides={"ramp_s": 0.0}))
     monitor = BusMonitor(driver.options.channel)
     try:
         driver.start_day(1, None)
@@ -293,7 +293,8 @@ def test_the_safe_state_commands_carry_the_live_counter() -> None:
 # -- nothing but the safe state after it, even from a stalled sender ------------------------
 def test_a_stalled_sender_sends_nothing_after_the_safe_state(monkeypatch: pytest.MonkeyPatch
                                                              ) -> None:
-    driver = CanExoskeleton(can_context(limit_overrides=PATIENT))
+    # real time: a stall is a fault there (in lock-step a stalled host stops the device too)
+    driver = CanExoskeleton(can_context(realtime=True, patient=True))
     monitor = BusMonitor(driver.options.channel)
     faults: list[tuple[bool, Fault]] = []
     stalled, release, resumed = threading.Event(), threading.Event(), threading.Event()
@@ -335,7 +336,7 @@ def test_a_stalled_sender_sends_nothing_after_the_safe_state(monkeypatch: pytest
         assert driver.run_trial(command(1.0)).completed  # live commands again after arm
         live = [s for s in monitor.poll() if s.message == "TorqueCommand"
                 and s.index > seen[-1].index and s.signals["Enable"] == 1]
-        assert len(live) >= 4 * 90
+        assert len(live) >= 4 * 50  # (real time on a busy machine: ticks may be lost)
     finally:
         release.set()
         monitor.close()
@@ -344,7 +345,7 @@ def test_a_stalled_sender_sends_nothing_after_the_safe_state(monkeypatch: pytest
 
 # -- every re-arm restores the watchdog ---------------------------------------------------
 def test_stall_re_arm_stall_is_caught_every_time(monkeypatch: pytest.MonkeyPatch) -> None:
-    driver = CanExoskeleton(can_context(limit_overrides=PATIENT))
+    driver = CanExoskeleton(can_context(realtime=True, patient=True))  # (as above)
     faults: list[tuple[int, bool, Fault]] = []
     cycle = {"n": 0}
     stalled: list[threading.Event] = []

@@ -67,9 +67,21 @@ class TestCanLockstep(CanConformance):
 
 
 class TestCanRealtime(CanConformance):
-    """The CAN driver with the simulated firmware, in real time on the virtual bus."""
+    """The CAN driver with the simulated firmware, in real time on the virtual bus, with
+    timeouts a machine busy with other work does not reach (the shipped ones: below)."""
 
     trial_s = 0.5
+
+    def make_driver(self) -> DeviceDriver:
+        return CanExoskeleton(can_context(realtime=True, patient=True, block_s=0.1))
+
+
+@pytest.mark.slow
+class TestCanRealtimeShippedTimings(CanConformance):
+    """The same with the shipped profile's timeouts and a tight stop (CI's slow stage)."""
+
+    trial_s = 0.5
+    stop_within_s = 0.3
 
     def make_driver(self) -> DeviceDriver:
         return CanExoskeleton(can_context(realtime=True, block_s=0.1))

@@ -129,7 +129,42 @@ def test_limits_from_the_profile_name_the_bad_key() -> None:
 
 
 # -- the watchdog --------------------------------------------------------------------------
+class ManualClock:
+    """A clock the test moves by hand (the watchdog's time: wall, or a device's)."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def advance(self, seconds: float) -> None:
+        self.t += seconds
+
+
 def test_the_watchdog_catches_a_stalled_and_an_ended_loop() -> None:
+    faults: list[Fault] = []
+    clock = ManualClock()
+    dog = Watchdog(WatchdogSettings(state_timeout_s=0.05, loop_timeout_s=0.05), faults.append,
+                   clock=clock)
+    release = threading.Event()
+    stuck = threading.Thread(target=release.wait, daemon=True)
+    stuck.start()
+    try:
+        dog.supervise(stuck)
+        clock.advance(0.05)
+        assert dog.check() is None  # silent for exactly the timeout: not yet
+        clock.advance(0.001)
+        assert dog.check() is not None and faults[0].kind == FaultKind.loop_stalled
+        release.set()
+        stuck.join()
+        dog.supervise(stuck)  # a thread that has ended: whatever the time
+        assert dog.check() is not None and faults[1].kind == FaultKind.loop_crashed
+    finally:
+        release.set()
+
+
+def test_the_watchdog_thread_trips_by_itself() -> None:
     faults: list[Fault] = []
     dog = Watchdog(WatchdogSettings(state_timeout_s=0.05, loop_timeout_s=0.05,
                                     period_s=0.005), faults.append)
@@ -139,41 +174,54 @@ def test_the_watchdog_catches_a_stalled_and_an_ended_loop() -> None:
     dog.start()
     try:
         dog.supervise(stuck)
-        start = time.monotonic()
-        while not faults and time.monotonic() - start < 1.0:
-            time.sleep(0.001)
-        assert faults[0].kind == FaultKind.loop_stalled
-        assert time.monotonic() - start < 0.05 + 0.03
-        release.set()
-        stuck.join()
-        dog.supervise(stuck)  # a thread that has ended
-        time.sleep(0.03)
-        assert faults[1].kind == FaultKind.loop_crashed
+        end = time.monotonic() + 10.0  # a hang guard; the timing is bench_can_loop's
+        while not faults and time.monotonic() < end:
+            time.sleep(0.005)
+        assert faults and faults[0].kind == FaultKind.loop_stalled
+        assert len(faults) == 1  # one fault per stall, not one per check
     finally:
+        release.set()
         dog.stop()
 
 
 def test_the_watchdog_times_out_joint_states_only_when_expected() -> None:
     faults: list[Fault] = []
-    dog = Watchdog(WatchdogSettings(state_timeout_s=0.05, loop_timeout_s=0.05), faults.append)
+    clock = ManualClock()
+    dog = Watchdog(WatchdogSettings(state_timeout_s=0.05, loop_timeout_s=0.05), faults.append,
+                   clock=clock)
     dog.supervise(threading.current_thread())
 
     def alive_for(seconds: float) -> Fault | None:  # the loop iterates, no joint state
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        for _ in range(round(seconds / 0.002)):
+            clock.advance(0.002)
             dog.loop_alive()
             if (fault := dog.check()) is not None:
                 return fault
-            time.sleep(0.002)
         return None
 
     assert alive_for(0.1) is None  # not expecting joint states
     dog.expect_joint_states(True)
-    fault = alive_for(0.2)
+    assert alive_for(0.048) is None  # within the state timeout
+    fault = alive_for(0.01)
     assert fault is not None and fault.kind == FaultKind.joint_state_timeout
     dog.supervise(threading.current_thread())
     dog.expect_joint_states(True)
-    time.sleep(0.06)  # the loop stuck too: the loop is the cause
+    clock.advance(0.06)  # the loop stuck too: the loop is the cause
+    fault = dog.check()
+    assert fault is not None and fault.kind == FaultKind.loop_stalled
+
+
+def test_on_device_time_the_watchdog_waits_for_the_device() -> None:
+    """Lock-step: the clock is the device's; wall time passing without it is no stall."""
+    faults: list[Fault] = []
+    device = ManualClock()
+    dog = Watchdog(WatchdogSettings(state_timeout_s=0.05, loop_timeout_s=0.05), faults.append)
+    dog.use_clock(device)
+    dog.supervise(threading.current_thread())
+    dog.expect_joint_states(True)
+    time.sleep(0.06)  # longer than every timeout, in wall time
+    assert dog.now() == device() and dog.check() is None and not faults
+    device.advance(0.06)  # sixty milliseconds of device time without a sign of life
     fault = dog.check()
     assert fault is not None and fault.kind == FaultKind.loop_stalled
 
@@ -183,13 +231,16 @@ def test_every_re_arm_restores_the_watchdog() -> None:
     once the loop has been silent for more than ``loop_timeout_s``, not before, and after
     every re-arm again — also when another fault had latched first."""
     env, faults = envelope()
-    dog = Watchdog(WatchdogSettings(state_timeout_s=0.05, loop_timeout_s=0.05), env.trip)
+    clock = ManualClock()
+    dog = Watchdog(WatchdogSettings(state_timeout_s=0.05, loop_timeout_s=0.05), env.trip,
+                   clock=clock)
     env.add_arm_listener(dog.rearm)
     dog.supervise(threading.current_thread())
     for cycle in range(4):
-        before = time.monotonic()
+        clock.advance(1.0)
+        before = dog.now()
         dog.loop_alive()  # the loop's last sign of life; it stalls from here
-        after = time.monotonic()
+        after = dog.now()
         if cycle == 3:  # an operator's stop latched first: the watchdog's trip is not heard
             env.trip(Fault(FaultKind.emergency_stop, "stop", "operator"))
         assert dog.check(now=before + 0.049) is None  # within the watchdog time: quiet
@@ -198,7 +249,7 @@ def test_every_re_arm_restores_the_watchdog() -> None:
         assert dog.check(now=after + 10.0) is None  # one fault per stall, not one per check
         env.arm()  # the operator's re-arm
         assert dog.tripped is None
-    assert dog.check(now=time.monotonic() + 10.0) is not None  # still stalled: caught again
+    assert dog.check(now=dog.now() + 10.0) is not None  # still stalled: caught again
     assert [f.kind for f in faults] == [FaultKind.loop_stalled] * 3 + [
         FaultKind.emergency_stop, FaultKind.loop_stalled]
 

@@ -19,7 +19,10 @@ latch, which keeps it from tripping again and again over one stall, is cleared t
 the next stall after a re-arm is caught like the first.
 
 :class:`Watchdog` is a thread that sees what a driver's loop cannot report itself: joint
-states that stopped coming and a host loop that stalled or died.
+states that stopped coming and a host loop that stalled or died. Its timeouts are in its
+own clock: wall seconds (``time.monotonic``) in real time; in lock-step with a simulated
+device the driver gives it the device's time (:meth:`Watchdog.use_clock`), so a busy
+machine, which slows host and device alike, can never trip it.
 """
 
 from __future__ import annotations
@@ -278,7 +281,7 @@ def _deg(radians: float) -> str:
 
 @dataclass(frozen=True)
 class WatchdogSettings:
-    """Timeouts of the watchdog thread (seconds, wall clock)."""
+    """Timeouts of the watchdog (seconds of its clock) and how often it checks (wall)."""
 
     state_timeout_s: float = 0.1
     loop_timeout_s: float = 0.1
@@ -294,21 +297,37 @@ class Watchdog:
     timeout on for a trial. Timeouts are checked every ``period_s``, so a fault is latched
     at most ``timeout + period_s`` after the last sign of life.
 
+    Time is ``clock()`` — ``time.monotonic`` unless the driver passes another, or switches
+    with :meth:`use_clock` (lock-step: device seconds, which stand still while the machine
+    is busy, so a stall there is never a fault; a loop thread that ended still is).
+
     After tripping, the watchdog stays quiet (one fault per stall, not one per check) until
     :meth:`rearm` — which the envelope calls on every re-arm — or :meth:`supervise`.
     """
 
-    def __init__(self, settings: WatchdogSettings, trip: Callable[[Fault], object]) -> None:
+    def __init__(self, settings: WatchdogSettings, trip: Callable[[Fault], object],
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.settings = settings
         self._trip = trip
+        self._clock = clock
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._loop_thread: threading.Thread | None = None
-        self._last_loop = time.monotonic()
-        self._last_state = time.monotonic()
+        self._last_loop = clock()
+        self._last_state = clock()
         self._expect_states = False
         self._stop = threading.Event()
         self.tripped: Fault | None = None
+
+    def now(self) -> float:
+        """The time in the watchdog's clock (what :meth:`check` compares against)."""
+        return self._clock()
+
+    def use_clock(self, clock: Callable[[], float]) -> None:
+        """Count timeouts in ``clock`` from now on (lock-step: the device's time)."""
+        with self._lock:
+            self._clock = clock
+            self._last_loop = self._last_state = clock()
 
     def start(self) -> None:
         """Start the watchdog thread (idempotent)."""
@@ -326,7 +345,7 @@ class Watchdog:
         """Watch ``loop_thread`` (None: stop watching the loop)."""
         with self._lock:
             self._loop_thread = loop_thread
-            self._last_loop = time.monotonic()
+            self._last_loop = self._clock()
             self.tripped = None
 
     def rearm(self) -> None:
@@ -342,19 +361,20 @@ class Watchdog:
         """Turn the joint-state timeout on (during a trial) or off."""
         with self._lock:
             self._expect_states = expect
-            self._last_state = time.monotonic()
+            self._last_state = self._clock()
 
     def loop_alive(self) -> None:
         """The loop iterated."""
-        self._last_loop = time.monotonic()
+        self._last_loop = self._clock()
 
     def joint_state(self) -> None:
         """A joint state arrived and was handled."""
-        self._last_state = time.monotonic()
+        self._last_state = self._clock()
 
     def check(self, now: float | None = None) -> Fault | None:
-        """One round of checks; trips and returns the fault found, if any."""
-        now = time.monotonic() if now is None else now
+        """One round of checks at ``now`` (the watchdog's clock, :meth:`now`, by default);
+        trips and returns the fault found, if any."""
+        now = self._clock() if now is None else now
         s = self.settings
         with self._lock:
             thread = self._loop_thread

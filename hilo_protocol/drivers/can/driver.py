@@ -91,6 +91,8 @@ class CanExoskeleton(DeviceDriver):
             if self.options.simulated_firmware.enabled:
                 self._start_firmware()
             watchdog = self._start_watchdog()
+            if self.lockstep:  # simulated time is not wall time: a busy machine trips nothing
+                watchdog.use_clock(self.loop.clock)
             self.loop.start()
             watchdog.supervise(self.loop.thread)
             self._connect()

@@ -6,8 +6,11 @@ period (real time) or on each ``Sync`` (lock-step), its heartbeat, latched fault
 stop. It keeps the device's side of the safe-state contract (docs/can.md §4): every frame
 received is handled before the next period, and a zero-torque command (``Enable`` = 0 or
 ``Torque`` = 0) is applied whatever its ``Counter`` — only commands asking for torque are
-refused as stale. The human inside is :class:`~hilo_protocol.drivers.can.plant.VirtualLegs`, driven
-by the torque the host sent.
+refused as stale. Its command timeout counts its own periods; in lock-step the
+host-heartbeat timeout does too, and it sends its heartbeat every heartbeat period of
+device time as well as of wall time, so a busy machine (which slows host and device
+alike) trips neither side. The human inside is
+:class:`~hilo_protocol.drivers.can.plant.VirtualLegs`, driven by the torque the host sent.
 
 For rehearsing failures it injects faults (:class:`FirmwareFaults`): frames it sends
 lost, duplicated or delayed, frames it receives lost, silence after a while, error
@@ -64,6 +67,11 @@ class SimulatedFirmware:
         self.rng = np.random.default_rng(options.faults.seed)
         self.modulus = layout.counter_modulus or 256
         self.timeout_ticks = max(math.ceil(options.command_timeout_s * self.rate), 1)
+        # lock-step: the host-heartbeat timeout and the heartbeat in device periods too
+        self.heartbeat_timeout_ticks = max(
+            math.ceil(options.host_heartbeat_timeout_s * self.rate), 1)
+        self.heartbeat_ticks = max(round(heartbeat_period_s * self.rate), 1)
+        self.last_host_heartbeat_tick = 0
         self.route = {(fid, c.extended): (role, i) for role, c in layout.codecs.items()
                       if c is not None for i, fid in enumerate(c.frame_ids)}
         self.counter = 0
@@ -173,9 +181,9 @@ class SimulatedFirmware:
                     if now >= next_heartbeat:
                         self._heartbeat()
                         next_heartbeat = max(next_heartbeat + self.heartbeat_period_s, now)
-                    if (self.enabled and self.fault_code is None and
+                    if (not self.lockstep and self.enabled and self.fault_code is None and
                             now - self.last_host_heartbeat > self.options.host_heartbeat_timeout_s):
-                        self._latch(HOST_HEARTBEAT_TIMEOUT, 0)
+                        self._latch(HOST_HEARTBEAT_TIMEOUT, 0)  # (lock-step: in _tick)
         except Exception:
             log.exception("simulated firmware crashed (it falls silent)")
 
@@ -209,6 +217,7 @@ class SimulatedFirmware:
                 self._send_states()  # the host lost our states: send them again
         elif role == "host_heartbeat":
             self.last_host_heartbeat = now
+            self.last_host_heartbeat_tick = self.tick_count
         elif role == "emergency_stop":
             self._latch(EMERGENCY_STOP, 0)
 
@@ -240,6 +249,7 @@ class SimulatedFirmware:
             self._idle.clear()
             self.last_command_tick[:] = self.tick_count
             self.last_host_heartbeat = time.perf_counter()
+            self.last_host_heartbeat_tick = self.tick_count
             seed = self._seed if self._seed is not None else hash(
                 (self.participant.seed, self._walks)) & 0x7FFFFFFF
             self._seed = None
@@ -273,6 +283,9 @@ class SimulatedFirmware:
     def _tick(self) -> None:
         self.tick_count += 1
         torque = np.zeros(4)
+        if (self.lockstep and self.enabled and self.fault_code is None and self.tick_count
+                - self.last_host_heartbeat_tick > self.heartbeat_timeout_ticks):
+            self._latch(HOST_HEARTBEAT_TIMEOUT, 0)  # lock-step: in device periods
         if self.enabled and self.fault_code is None:
             late = self.tick_count - self.last_command_tick > self.timeout_ticks
             if late.any():
@@ -288,6 +301,8 @@ class SimulatedFirmware:
         if f.error_frames and self.rng.random() < f.error_frames:
             self.stats["error_frames"] += 1
             self._send(can.Message(is_error_frame=True, arbitration_id=0, data=b""))
+        if self.lockstep and self.tick_count % self.heartbeat_ticks == 0:
+            self._heartbeat()  # every heartbeat period of device time, too
 
     def _send_states(self) -> None:
         codec = self.layout.joint_state

@@ -13,9 +13,19 @@ Accounting per trial (journaled): ``ticks`` processed, ``lost_ticks`` (counter g
 ``late_frames`` (arrived after their tick was processed), ``duplicate_frames``,
 ``missed_deadlines`` (commands sent later than one period after the tick's first frame),
 ``period_ms`` and ``jitter_ms`` (tick intervals and their distance from the period),
-``resyncs`` (lock-step: Sync re-sent when the device did not answer), ``skipped_ticks``
-(no command: a joint not heard from yet), ``error_frames``,
+``resyncs`` (lock-step: a period asked for again when the device did not answer in full),
+``skipped_ticks`` (no command: a joint not heard from yet), ``error_frames``,
 and the sensor-to-command latency and tick period statistics.
+
+Time. In real time every timeout is in wall seconds. In lock-step the host steps a
+simulated device, so its timeouts are in device time (:class:`DeviceTime`): the periods
+the host has asked the device for. A busy machine slows host and device alike and trips
+nothing; a device that does not answer still does, after the same number of periods as in
+real time. The waits before asking again are wall time — ``lockstep_wait_s``, one more
+each time in a row the device did not answer, so a device starved of CPU for a while is
+not mistaken for a silent one — and they only ever ask again: in lock-step a tick is not
+closed while one of its joints' frames is missing but asked for again, so the samples
+never depend on the machine's speed.
 """
 
 from __future__ import annotations
@@ -41,6 +51,25 @@ log = logging.getLogger(__name__)
 
 #: Longest the loop blocks in ``recv`` (it feeds the watchdog each iteration).
 POLL_S = 0.005
+#: Timeouts compare with this slack, so that device time (a whole number of periods)
+#: reaches a timeout of a whole number of periods exactly, not by rounding.
+TIME_EPS = 1e-9
+
+
+class DeviceTime:
+    """Lock-step's clock: seconds of device time, one period per period the host asked for
+    (a Sync, or a request repeated because the device did not answer)."""
+
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self.steps = 0
+
+    def step(self) -> None:
+        """The host asked the device for one more period."""
+        self.steps += 1
+
+    def __call__(self) -> float:
+        return self.steps * self.period
 
 
 @dataclass
@@ -217,6 +246,15 @@ class HostLoop:
         o = driver.options
         self.period = 1.0 / driver.context.rate_hz
         self.deadline = o.lockstep_wait_s if lockstep else (o.deadline_s or self.period / 2)
+        #: The time every timeout of the loop (and the watchdog) counts in: device time in
+        #: lock-step, wall time (``perf_counter``) in real time.
+        self.device_time = DeviceTime(self.period)
+        self.clock: Callable[[], float] = self.device_time if lockstep else time.perf_counter
+        sync = layout.codecs.get("sync")
+        #: Lock-step: missing frames of a tick can be asked for again (Sync of the counter
+        #: before, which a device answers by sending its states again).
+        self.can_reask = (lockstep and layout.counter_modulus is not None
+                          and sync is not None and sync.has("counter"))
         self.run: TrialRun | None = None
         self.angle = np.zeros((2, 2))
         self.velocity = np.zeros((2, 2))
@@ -225,13 +263,16 @@ class HostLoop:
         self.device_counter: int | None = None
         self.last_frame = np.zeros(4)
         self.last_heartbeat_sent = 0.0
+        self.last_heartbeat_device = 0.0  # lock-step: device time of the last one sent
         self.heartbeat_counter = 0
-        self.last_device_heartbeat = time.perf_counter()
+        self.last_device_heartbeat = self.clock()
         self.device_state = "unknown"  # from the device heartbeat: disabled, enabled, ...
         self.device_state_at = 0.0
         self.device_heard = threading.Event()
         self.error_times: list[float] = []
         self.last_poke = 0.0
+        #: Lock-step: requests in a row the device has not answered (each waits longer).
+        self.unanswered = 0
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._main, name="hilo-can-loop", daemon=True)
 
@@ -249,10 +290,13 @@ class HostLoop:
     def begin(self, run: TrialRun) -> None:
         """Hand a trial to the loop; the device is enabled (the caller's thread)."""
         now = time.perf_counter()
-        self.last_frame[:] = now
+        self.last_frame[:] = self.clock()
         self.last_poke = now
-        run.started = now
+        self.unanswered = 0
+        run.started = self.clock()
         self.run = run
+        if self.lockstep:
+            self.device_time.step()
         self.driver.send_control(enable=True, run=run)
 
     def end(self) -> TrialRun | None:
@@ -280,9 +324,9 @@ class HostLoop:
         due = [now + POLL_S, self.last_heartbeat_sent + self.driver.options.heartbeat_period_s]
         run = self.run
         if run is not None and run.open is not None:
-            due.append(run.open.first + self.deadline)
+            due.append(run.open.first + self._wait)
         elif run is not None and self.lockstep:
-            due.append(self.last_poke + self.deadline)
+            due.append(self.last_poke + self._wait)
         return max(min(due) - now, 0.0)
 
     # -- frames -------------------------------------------------------------------------
@@ -299,7 +343,7 @@ class HostLoop:
             assert joint is not None
             self._joint_state(self.layout.decode_joint_state(msg, joint), now)
         elif role == "device_heartbeat":
-            self.last_device_heartbeat = now
+            self.last_device_heartbeat = self.clock()
             state = self.layout.codecs["device_heartbeat"].decode(msg.data)  # type: ignore[union-attr]
             self.device_state = DEVICE_STATES.get(int(state.get("state", 0)), "unknown")
             self.device_state_at = now
@@ -320,7 +364,8 @@ class HostLoop:
 
     def _joint_state(self, s: JointState, now: float) -> None:
         self.device_heard.set()
-        self.last_frame[s.joint] = now
+        self.unanswered = 0
+        self.last_frame[s.joint] = self.clock()
         if s.counter is not None:
             self.device_counter = s.counter
         leg, j = divmod(s.joint, 2)
@@ -341,6 +386,7 @@ class HostLoop:
         run = self.run
         if run is not None:
             run.counts["error_frames"] += 1
+        now = self.clock()  # error frames per second of device time
         self.error_times = [t for t in self.error_times if now - t < 1.0] + [now]
         if len(self.error_times) > self.driver.options.error_frame_limit:
             self.driver.safety.trip(Fault(FaultKind.bus_error,
@@ -379,6 +425,7 @@ class HostLoop:
         if not self.driver.send_commands(frames, run):
             return
         if self.lockstep:
+            self.device_time.step()
             self.driver.send_sync(tick.counter, run)
             self.last_poke = time.perf_counter()
         sent = time.perf_counter()
@@ -391,47 +438,83 @@ class HostLoop:
 
     # -- time ---------------------------------------------------------------------------
     def on_time(self, now: float) -> None:
-        """Deadlines, resyncs, heartbeats and the per-joint state timeout."""
+        """Deadlines, resyncs, heartbeats and the per-joint state timeout.
+
+        ``now`` is wall time (``perf_counter``), for the waits; the timeouts are in
+        :attr:`clock` (device time in lock-step).
+        """
         o = self.driver.options
-        if now - self.last_heartbeat_sent >= o.heartbeat_period_s:
-            self.last_heartbeat_sent = now
+        device_now = self.clock()
+        if (now - self.last_heartbeat_sent >= o.heartbeat_period_s or (
+                self.lockstep and device_now - self.last_heartbeat_device >= o.heartbeat_period_s)):
+            self.last_heartbeat_sent = now  # lock-step: every period of wall and device time
+            self.last_heartbeat_device = device_now
             self.heartbeat_counter = (self.heartbeat_counter + 1) % 256
             state = HOST_STATES["armed" if self.driver.safety.state == SafetyState.armed
                                 else "faulted"]
             self.driver.send_frame(self.layout.frame("host_heartbeat", state=state,
                                                      counter=self.heartbeat_counter))
         if (self.layout.codecs["device_heartbeat"] is not None and self.device_heard.is_set()
-                and now - self.last_device_heartbeat > o.heartbeat_timeout_s
+                and device_now - self.last_device_heartbeat > o.heartbeat_timeout_s
                 and self.driver.safety.state == SafetyState.armed):
             self.driver.safety.trip(Fault(FaultKind.heartbeat_timeout,
                                           f"no device heartbeat for "
-                                          f"{now - self.last_device_heartbeat:.3f} s", "host"))
+                                          f"{device_now - self.last_device_heartbeat:.3f} s"
+                                          f"{self._unit}", "host"))
         run = self.run
         if run is None or run.finished.is_set():
             return
-        if run.open is not None and now - run.open.first >= self.deadline:
-            self.process(run, run.close())
-        elif self.lockstep and run.open is None and now - self.last_poke >= self.deadline:
+        if run.open is not None and now - run.open.first >= self._wait:
+            if self.can_reask and len(run.open.states) < 4:
+                self._reask(run, now)
+            else:
+                self.process(run, run.close())
+        elif self.lockstep and run.open is None and now - self.last_poke >= self._wait:
             self._resync(run, now)
+        device_now = self.clock()
         timeout = self.driver.context.limits.state_timeout_s
         if (not run.enabled_seen and self.layout.joint_state.has("enabled")
-                and now - run.started > timeout + self.period):
+                and device_now - run.started > timeout + self.period + TIME_EPS):
             self.driver.safety.trip(Fault(FaultKind.device_fault, "the device did not enable "
-                                          f"within {timeout + self.period:.3f} s", "host"))
-        stale = now - self.last_frame > timeout
+                                          f"within {timeout + self.period:.3f} s{self._unit}",
+                                          "host"))
+        stale = device_now - self.last_frame > timeout + TIME_EPS
         if stale.any():
             joint = self.layout.joint_name(int(np.argmax(stale)))
             self.driver.safety.trip(Fault(
                 FaultKind.joint_state_timeout,
-                f"no joint state from {joint} for {now - self.last_frame.min():.3f} s "
-                f"(> {timeout} s)", "host"))
+                f"no joint state from {joint} for {device_now - self.last_frame.min():.3f} s"
+                f"{self._unit} (> {timeout} s)", "host"))
         if self.driver.safety.state != SafetyState.armed:
             run.finish(False)
+
+    @property
+    def _wait(self) -> float:
+        """How long to wait for the device before going on (lock-step: asking again)."""
+        return self.deadline * (1 + self.unanswered) if self.lockstep else self.deadline
+
+    @property
+    def _unit(self) -> str:
+        """How a fault message names the time it counted."""
+        return " of device time" if self.lockstep else ""
+
+    def _reask(self, run: TrialRun, now: float) -> None:
+        """Lock-step: a tick's frames are missing; ask for the device's states again."""
+        tick = run.open
+        assert tick is not None
+        run.counts["resyncs"] += 1
+        tick.first = now  # wait again
+        self.last_poke = now
+        self.unanswered += 1
+        self.device_time.step()
+        self.driver.send_sync((tick.counter - 1) % run.modulus, run)
 
     def _resync(self, run: TrialRun, now: float) -> None:
         """Lock-step: the device did not answer; ask again (states lost, or Sync lost)."""
         run.counts["resyncs"] += 1
         self.last_poke = now
+        self.unanswered += 1
+        self.device_time.step()
         if run.last_counter is None:
             self.driver.send_control(enable=True, run=run)
         else:
