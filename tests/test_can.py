@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +21,7 @@ from hilo_protocol.errors import UserError
 from hilo_protocol.resources import devices_dir
 from hilo_protocol.storage.journal import read_journal
 from tests.can_helpers import can_context, command, limits, merge, profile
-from tests.conftest import CLI
+from tests.conftest import CLI, Run
 
 #: A short day of the quick protocol (trials of a few seconds).
 SHORT = ["protocol=quick", "protocol.familiarisation.duration_s=4",
@@ -156,10 +159,37 @@ def journal_events(cli: CLI) -> list[dict[str, Any]]:
     return read_journal(cli.participant("S1", "quick") / "journal.jsonl").events
 
 
-def test_a_day_runs_over_can_and_journals_the_loop(cli: CLI) -> None:
-    run = cli.run("+participant=S1", "device=exo_h3", *SHORT)
+def load_generator() -> Any:
+    """bench/load.py, the bounded load generator (.ci/run uses it too)."""
+    spec = importlib.util.spec_from_file_location(
+        "hilo_bench_load", Path(__file__).resolve().parents[1] / "bench" / "load.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def no_fault(cli: CLI) -> list[dict[str, Any]]:
+    """The day's completed trials, after checking that nothing faulted or stopped."""
+    events = journal_events(cli)
+    assert [e for e in events if e["event"] in ("trial_aborted", "session_interrupted")] == []
+    return [e for e in events if e["event"] == "trial_completed"]
+
+
+@pytest.fixture(scope="module")
+def saturated_day(tmp_path_factory: pytest.TempPathFactory) -> CLI:
+    """A short day over CAN in lock-step while every core is saturated by a bounded load
+    generator (started and stopped here); the tests below share it."""
+    cli = CLI(tmp_path_factory.mktemp("saturated"))
+    with load_generator().saturate(seconds=300):
+        run = cli.run("+participant=S1", "device=exo_h3", *SHORT)
     assert run.returncode == 0, run.stderr[-2000:]
-    trials = [e for e in journal_events(cli) if e["event"] == "trial_completed"]
+    return cli
+
+
+def test_a_day_runs_over_can_and_journals_the_loop(saturated_day: CLI) -> None:
+    """Simulated time is not wall time: with every core busy, no fault in the journal."""
+    trials = no_fault(saturated_day)
     assert len(trials) == 1 + 14 + 4 + 1
     for t in trials:
         d = t["diagnostics"]
@@ -172,6 +202,7 @@ def test_a_day_runs_over_can_and_journals_the_loop(cli: CLI) -> None:
 
 def test_edited_ids_work_from_the_command_line(cli: CLI) -> None:
     run = cli.run("+participant=S1", "device=exo_h3", *SHORT,
+                  "protocol.optimisation.bouts_per_day=1", "protocol.optimisation.trial_s=2",
                   "device.options.messages.joint_state.id=0x300",
                   "device.options.messages.torque_command.id=0x340",
                   "device.options.joints.left_hip=5", "device.options.joints.right_knee=9")
@@ -185,11 +216,9 @@ def test_a_bad_option_on_the_command_line_is_one_line_and_writes_nothing(cli: CL
     assert not cli.participant("S1", "quick").exists()
 
 
-def test_a_silent_device_stops_the_session_safely_and_it_resumes(cli: CLI, tmp_path: Path
+def test_a_silent_device_stops_the_session_safely_and_it_resumes(cli: CLI, saturated_day: CLI
                                                                   ) -> None:
-    reference = CLI(tmp_path / "reference")
-    reference.cwd.mkdir()
-    assert reference.run("+participant=S1", "device=exo_h3", *SHORT).returncode == 0
+    reference = saturated_day  # (the same day, uninterrupted, on a saturated machine)
     silent = "device.options.simulated_firmware.faults.silent_after_s=10"
     run = cli.run("+participant=S1", "device=exo_h3", *SHORT, silent)
     assert run.returncode == 3, run.stderr[-2000:]
@@ -207,10 +236,50 @@ def test_a_silent_device_stops_the_session_safely_and_it_resumes(cli: CLI, tmp_p
                                   ).read_bytes()  # the resumed day equals an uninterrupted one
 
 
-@pytest.mark.slow
-def test_the_quick_protocol_runs_over_can_as_shipped(cli: CLI) -> None:
-    run = cli.run("+participant=S1", "device=exo_h3", "protocol=quick", timeout=600)
+# -- lock-step does not care about the machine's speed --------------------------------------
+#: The CLI with its host loop stalling for ``stall_s`` every 500 ticks (a Python -c).
+STALLING_CLI = """
+import sys, time
+from hilo_protocol.drivers.can.loop import HostLoop
+stall_s = float(sys.argv.pop(1))
+original = HostLoop.process
+def process(self, run, tick):
+    if tick.index % 500 == 250:
+        time.sleep(stall_s)
+    original(self, run, tick)
+HostLoop.process = process
+from hilo_protocol.cli import main
+main()
+"""
+
+
+def run_stalling(cli: CLI, stall_s: float, *args: str) -> Run:
+    proc = subprocess.run([sys.executable, "-c", STALLING_CLI, str(stall_s), *args],
+                          cwd=cli.cwd, env=cli.env(), capture_output=True, text=True,
+                          timeout=600, check=False)
+    return Run(proc.returncode, proc.stdout, proc.stderr)
+
+
+def test_a_lockstep_day_with_a_stalling_host_loop_is_the_same_day(cli: CLI,
+                                                                  saturated_day: CLI) -> None:
+    """Simulated time is not wall time: with the host loop stalling longer than every
+    watchdog time, the day completes without a fault, and its trials are those of the
+    day on a saturated machine, to the byte."""
+    stall_s = 0.25  # > loop_timeout_s, state_timeout_s and the device's command timeout
+    run = run_stalling(cli, stall_s, "+participant=S1", "device=exo_h3", *SHORT)
     assert run.returncode == 0, run.stderr[-2000:]
+    assert len(no_fault(cli)) == 20
+    assert (cli.participant("S1", "quick") / "trials.csv").read_bytes() == (
+        saturated_day.participant("S1", "quick") / "trials.csv").read_bytes()
+
+
+@pytest.mark.slow
+def test_the_quick_protocol_runs_over_can_as_shipped_on_a_saturated_machine(cli: CLI) -> None:
+    with load_generator().saturate(seconds=900):
+        run = cli.run("+participant=S1", "device=exo_h3", "protocol=quick", timeout=900)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert not [e for e in journal_events(cli) if e["event"] in (
+        "trial_aborted", "session_interrupted")]
 
 
 @pytest.mark.slow
