@@ -2,6 +2,7 @@
 
     /work/venv/bin/python bench/bench_can_loop.py            # 60 s, as in the issue
     /work/venv/bin/python bench/bench_can_loop.py --seconds 10 --rate 1000
+    /work/venv/bin/python bench/bench_can_loop.py --seconds 10 --load saturated
 
 One trial of ``--seconds`` against the simulated firmware (the virtual participant walks,
 stiffness 200 Nm/rad on the trained leg). Reported, as p50 / p99 / max:
@@ -17,16 +18,26 @@ stiffness 200 Nm/rad on the trained leg). Reported, as p50 / p99 / max:
 The baseline, measured in the same run, is a bare thread paced the same way (deadlines on
 ``perf_counter``, waiting in a virtual bus's ``recv``) doing nothing else: the jitter the
 machine and Python give any 100 Hz loop. Ratios are against it. Lock-step throughput (how
-much faster than real time the same loop runs unpaced) closes the report.
+much faster than real time the same loop runs unpaced) closes the report, with its
+watchdog trips (always none: in lock-step the timeouts count device periods).
+
+With ``--load both`` (the default) everything runs twice, side by side: on the machine as
+it is, then with every core saturated by bench/load.py (2 × cores busy processes). These
+are the figures the tests no longer assert (missed deadlines, jitter, lateness: a busy
+machine moves them, and they are measurements, not pass/fail); the shipped timeouts'
+trips under load are reported here too.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib.util
 import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
@@ -116,59 +127,101 @@ def bus_latency(driver: CanExoskeleton, frames: list[tuple[float, int, bytes]]) 
     return np.asarray(out) * 1e3
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=60.0)
-    parser.add_argument("--rate", type=float, default=100.0)
-    parser.add_argument("--baseline-seconds", type=float, default=20.0)
-    args = parser.parse_args()
-    rate = args.rate
+def load_generator() -> Any:
+    """bench/load.py (imported by path: bench/ is not a package)."""
+    spec = importlib.util.spec_from_file_location("hilo_bench_load",
+                                                  Path(__file__).with_name("load.py"))
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
-    print(f"baseline: a bare {rate:g} Hz loop for {args.baseline_seconds:g} s ...", flush=True)
-    base = stats(baseline_jitter(args.baseline_seconds, rate))
 
+def real_time_run(rate: float, seconds: float) -> dict[str, Any]:
+    """One real-time trial with the shipped timeouts: its figures, and the faults."""
     ctx = can_context(realtime=True, rate_hz=rate)
     logger = BusLogger(ctx.options["channel"])
     driver = CanExoskeleton(ctx)
     driver.start_day(1, None)
-    print(f"CAN host loop: {rate:g} Hz real time over the virtual bus for {args.seconds:g} s ...",
-          flush=True)
     started = time.perf_counter()
-    result = driver.run_trial(command(args.seconds, k=200.0), lambda block: None)
+    result = driver.run_trial(command(seconds, k=200.0), lambda block: None)
     wall = time.perf_counter() - started
     logger.close()
     on_bus = stats(bus_latency(driver, logger.frames))
+    trips = [str(f) for f in driver.safety.history]
     driver.close()
-    d = result.diagnostics
+    return {"result": result, "wall": wall, "on_bus": on_bus, "trips": trips}
 
-    print(f"\n{d['ticks']} samples in {wall:.1f} s, completed={result.completed}"
+
+def lockstep_run(rate: float, seconds: float) -> dict[str, Any]:
+    """One lock-step trial: its speed against real time, and the faults (none, ever)."""
+    lock = CanExoskeleton(can_context(rate_hz=rate))
+    lock.start_day(1, None)
+    started = time.perf_counter()
+    result = lock.run_trial(command(seconds, k=200.0))
+    wall = time.perf_counter() - started
+    trips = [str(f) for f in lock.safety.history]
+    lock.close()
+    return {"result": result, "wall": wall, "trips": trips}
+
+
+def report(name: str, run: dict[str, Any], base: tuple[float, float, float]) -> None:
+    """The figures of one real-time run."""
+    result, d = run["result"], run["result"].diagnostics
+    print(f"\n[{name}] {d['ticks']} samples in {run['wall']:.1f} s, "
+          f"completed={result.completed}"
           f"{'' if result.fault is None else ' fault=' + result.fault}")
     print(f"{'(ms)':34s}{'p50':>8s}{'p99':>8s}{'max':>8s}")
-    rows = [("period jitter, host", tuple(d["jitter_ms"][k] for k in ("p50", "p99", "max"))),
+    nan = (float("nan"),) * 3
+    rows = [("period jitter, host", tuple(d["jitter_ms"][k] for k in ("p50", "p99", "max"))
+             if "jitter_ms" in d else nan),
             ("  baseline: bare loop, same pacing", base),
             ("sensor-to-command latency, host", tuple(d["latency_ms"][k] for k in
-                                                      ("p50", "p99", "max"))),
-            ("sensor-to-command latency, on bus", on_bus)]
-    for name, (p50, p99, mx) in rows:
-        print(f"{name:34s}{p50:8.3f}{p99:8.3f}{mx:8.3f}")
+                                                      ("p50", "p99", "max"))
+             if "latency_ms" in d else nan),
+            ("sensor-to-command latency, on bus", run["on_bus"])]
+    for label, (p50, p99, mx) in rows:
+        print(f"{label:34s}{p50:8.3f}{p99:8.3f}{mx:8.3f}")
     ratio = [a / b if b > 0 else float("nan") for a, b in zip(rows[0][1], base, strict=True)]
     print(f"jitter / baseline: p50 ×{ratio[0]:.2f}, p99 ×{ratio[1]:.2f}, max ×{ratio[2]:.2f}")
     print(f"missed deadlines {d['missed_deadlines']} of {d['ticks']}; lost ticks "
           f"{d['lost_ticks']}, incomplete {d['incomplete_ticks']}, late frames "
           f"{d['late_frames']}, duplicates {d['duplicate_frames']}")
+    print(f"watchdog and timeout trips: {len(run['trips'])}"
+          + "".join(f"\n  {t}" for t in run["trips"]))
 
-    lock_ctx = can_context(rate_hz=rate)
-    lock = CanExoskeleton(lock_ctx)
-    lock.start_day(1, None)
-    device_s = min(args.seconds, 20.0)
-    started = time.perf_counter()
-    lock_result = lock.run_trial(command(device_s, k=200.0))
-    lock_wall = time.perf_counter() - started
-    lock.close()
-    print(f"lock-step: {device_s:g} s of device time in {lock_wall:.2f} s — "
-          f"×{device_s / lock_wall:.0f} real time ({lock_result.diagnostics['ticks']} samples, "
-          f"completed={lock_result.completed})")
 
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--rate", type=float, default=100.0)
+    parser.add_argument("--baseline-seconds", type=float, default=20.0)
+    parser.add_argument("--load", choices=("idle", "saturated", "both"), default="both",
+                        help="run on the machine as it is, with every core saturated by "
+                        "bench/load.py, or both, side by side")
+    args = parser.parse_args()
+    rate = args.rate
+    conditions = ["idle", "saturated"] if args.load == "both" else [args.load]
+    load = load_generator()
+    for condition in conditions:
+        saturated = condition == "saturated"
+        what = f" (every core saturated: {load.default_workers()} busy processes)" \
+            if saturated else " (the machine as it is)"
+        with load.saturate() if saturated else contextlib.nullcontext():
+            print(f"\n== {condition}{what}", flush=True)
+            print(f"baseline: a bare {rate:g} Hz loop for {args.baseline_seconds:g} s ...",
+                  flush=True)
+            base = stats(baseline_jitter(args.baseline_seconds, rate))
+            print(f"CAN host loop: {rate:g} Hz real time over the virtual bus for "
+                  f"{args.seconds:g} s ...", flush=True)
+            report(f"real time, {condition}", real_time_run(rate, args.seconds), base)
+            device_s = min(args.seconds, 20.0)
+            lock = lockstep_run(rate, device_s)
+            print(f"lock-step, {condition}: {device_s:g} s of device time in "
+                  f"{lock['wall']:.2f} s — ×{device_s / lock['wall']:.1f} real time "
+                  f"({lock['result'].diagnostics['ticks']} samples, "
+                  f"completed={lock['result'].completed}, "
+                  f"watchdog and timeout trips: {len(lock['trips'])})")
 
 
 if __name__ == "__main__":
