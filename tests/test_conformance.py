@@ -96,6 +96,7 @@ class TestCanHardware(CanConformance):
     """
 
     trial_s = 2.0
+    stop_within_s = 0.3
 
     def make_driver(self) -> DeviceDriver:
         interface = os.environ.get("HILO_CAN_INTERFACE")
