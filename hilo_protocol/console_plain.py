@@ -51,6 +51,9 @@ class PlainOperator(AutoOperator):
 class PlainConsole:
     """Observer that logs one line per meaningful event."""
 
+    #: The name an ``observer_failed`` event gives it.
+    observer_name = "plain console"
+
     def __init__(self) -> None:
         self._t0 = time.monotonic()
 

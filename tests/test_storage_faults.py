@@ -124,6 +124,7 @@ def test_a_recording_that_fills_the_disk_stops_safely_and_resumes(
     events = read_journal(folder / "journal.jsonl").events
     kinds = [e["event"] for e in events]
     assert "day_completed" not in kinds and "trial_completed" in kinds
+    assert "observer_failed" not in kinds  # a full disk is a storage error, said once
     stops = [e for e in events if e["event"] in ("trial_aborted", "session_interrupted")]
     assert stops and all(e["reason"].startswith("storage: cannot write ") for e in stops)
     assert "driver_error" not in (folder / "journal.jsonl").read_text()

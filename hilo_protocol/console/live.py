@@ -64,6 +64,9 @@ class LiveConsole:
             run_session(app, observers=[console], operator=console.operator)
     """
 
+    #: The name an ``observer_failed`` event gives it.
+    observer_name = "live console"
+
     def __init__(self, app: AppConfig, plan: DayPlan, history: list[Event] | None = None,
                  data_folder: str = "", console: Console | None = None,
                  keys_fd: int | None = None, review_timeout_s: float = REVIEW_TIMEOUT_S,

@@ -3,7 +3,9 @@
 The engine owns no files but the journal it is given; the journal's events are the only
 memory it trusts. Every step is: skip it if the journal says it completed, otherwise
 journal its start, run it, journal its end. Observers (console, recorder) are told every
-journaled event and every block of samples; they never drive the engine.
+journaled event and every block of samples; they never drive the engine, and one that
+raises is detached and journaled (``observer_failed``), never a fault of the trial
+(:mod:`hilo_protocol.engine.observers`).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -20,6 +22,7 @@ from hilo_protocol.clock import Clock, SimulatedClock
 from hilo_protocol.config.schema import AppConfig, Phase, PromptPoint
 from hilo_protocol.cost import CostWeights
 from hilo_protocol.drivers.base import LEGS, DeviceDriver, SampleBlock, TrialCommand
+from hilo_protocol.engine.observers import Observer, ObserverFailure, Observers, Subscriber
 from hilo_protocol.engine.operator import AutoOperator, Command, Operator
 from hilo_protocol.engine.plan import DayPlan, Step
 from hilo_protocol.engine.progress import Progress, progress_from_events
@@ -31,16 +34,6 @@ from hilo_protocol.storage.crash import crashpoint
 from hilo_protocol.storage.journal import Event, Journal
 
 log = logging.getLogger(__name__)
-
-
-class Observer(Protocol):
-    """Something that watches a session: a console, a recorder, a feedback display."""
-
-    def on_event(self, event: Event) -> None:
-        """A journaled event (already durable)."""
-
-    def on_samples(self, step: Step, block: SampleBlock) -> None:
-        """A block of samples of the trial that is running."""
 
 
 @dataclass
@@ -55,7 +48,8 @@ class EngineParts:
     driver: DeviceDriver
     save_optimizer: Callable[[Optimizer], None]
     after_trial: Callable[[list[Event]], None]
-    observers: list[Observer] = field(default_factory=list)
+    #: Told every event and block, in order; a :class:`Subscriber` marks one critical.
+    observers: list[Observer | Subscriber] = field(default_factory=list)
     operator: Operator = field(default_factory=AutoOperator)
     clock: Clock = field(default_factory=SimulatedClock)
 
@@ -73,14 +67,18 @@ class Engine:
         self.trained_index = LEGS.index(str(self.app.participant.trained_leg))
         self.current_step: Step | None = None
         self._pause_pending = False  # a pause asked for during a trial, held before the next
+        self.observers = Observers(parts.observers, self._journal_failure)
 
     # -- journal + observers ---------------------------------------------------------
     def emit(self, event: str, **fields: Any) -> Event:
-        """Journal an event durably, then tell the observers."""
+        """Journal an event durably, then tell the observers (isolated: see
+        :class:`~hilo_protocol.engine.observers.Observers`)."""
         record = self.p.journal.append(event, **fields)
-        for observer in self.p.observers:
-            observer.on_event(record)
+        self.observers.event(record)
         return record
+
+    def _journal_failure(self, failure: ObserverFailure) -> None:
+        self.emit("observer_failed", day=self.app.day, **failure.fields())
 
     @property
     def progress(self) -> Progress:
@@ -284,8 +282,7 @@ class Engine:
             self._maybe_tell(step)
 
     def _samples(self, step: Step, block: SampleBlock) -> None:
-        for observer in self.p.observers:
-            observer.on_samples(step, block)
+        self.observers.samples(step, block)
         if self._handle_commands(in_trial=True) == Command.reject:
             raise TrialRejected(step.id)
 

@@ -33,6 +33,7 @@ from hilo_protocol.drivers.base import DeviceContext, DeviceDriver, DeviceLimits
 from hilo_protocol.engine.drift import diff_settings, optimisation_settings
 from hilo_protocol.engine.engine import Engine, EngineParts, Observer
 from hilo_protocol.engine.identity import check_journal_owner
+from hilo_protocol.engine.observers import Subscriber
 from hilo_protocol.engine.operator import AutoOperator, Operator
 from hilo_protocol.engine.optimizer_state import (
     SnapshotOwner,
@@ -210,7 +211,7 @@ def study_days(app: AppConfig) -> list[int]:
     return [d for d in range(1, app.protocol.days + 1) if d not in done]
 
 
-def run_session(app: AppConfig, observers: list[Observer] | None = None,
+def run_session(app: AppConfig, observers: list[Observer | Subscriber] | None = None,
                 operator: Operator | None = None) -> int:
     """Run (or resume) the configured day; return the process exit code.
 
@@ -305,7 +306,7 @@ class Session:
     #: Why the optimiser snapshot on disk was rejected (rebuilt from the journal), if it was.
     snapshot_rejected: str | None = None
 
-    def open(self, observers: list[Observer], operator: Operator) -> int:
+    def open(self, observers: list[Observer | Subscriber], operator: Operator) -> int:
         """Create the session's files and run it; the exit code."""
         app = self.prep.app
         self.prep.folder.create(recordings=app.record)
@@ -324,7 +325,8 @@ class Session:
         finally:
             journal.close()
 
-    def _record(self, journal: Journal, observers: list[Observer], operator: Operator) -> int:
+    def _record(self, journal: Journal, observers: list[Observer | Subscriber],
+                operator: Operator) -> int:
         """Open the session's recording (``record=true``) around :meth:`_run`."""
         app, prep = self.prep.app, self.prep
         session_number = progress_from_events(journal.events).sessions + 1
@@ -335,7 +337,8 @@ class Session:
                             plan=prep.plan, participant=app.participant.id,
                             study=app.protocol.name, day=app.day, history=journal.events)
         try:
-            code = self._run(journal, [*observers, recorder], operator, session_number)
+            critical = Subscriber(recorder, "recorder", critical=True)  # observers.py
+            code = self._run(journal, [*observers, critical], operator, session_number)
         except BaseException:
             with contextlib.suppress(StorageError):  # the error on its way out says it
                 recorder.close()
@@ -343,7 +346,7 @@ class Session:
         recorder.close()  # a StorageError: the recording's summary could not be written
         return code
 
-    def _run(self, journal: Journal, observers: list[Observer], operator: Operator,
+    def _run(self, journal: Journal, observers: list[Observer | Subscriber], operator: Operator,
              session_number: int) -> int:
         prep, driver = self.prep, self.driver
         app = prep.app

@@ -113,6 +113,9 @@ class FeedbackState:
     inbox; :meth:`frame` runs on the feedback server's ticker thread (one thread only).
     """
 
+    #: The name an ``observer_failed`` event gives it.
+    observer_name = "feedback page"
+
     def __init__(self, app: AppConfig, plan: DayPlan, path: ReferencePath,
                  history: list[Event] | None = None) -> None:
         self.app = app
