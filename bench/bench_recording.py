@@ -28,6 +28,7 @@ from hilo_protocol.drivers.base import DeviceContext, DeviceLimits, SampleBlock,
 from hilo_protocol.engine.plan import DayPlan, Step, compile_day
 from hilo_protocol.recording import Recorder
 from hilo_protocol.reference_path import ReferencePath, path_from_fourier
+from hilo_protocol.storage.events import EventName
 
 NORMATIVE = {  # conf/path/normative.yaml
     "hip": {"a0": 18.45, "a": [20.87, -3.14, -0.10, -0.10, -0.27],
@@ -88,9 +89,9 @@ def simulator(path: ReferencePath) -> tuple[str, Simulate]:
 
 def events(step: Step, k: np.ndarray, n: int, seq: int) -> Iterator[dict]:
     """A trial's start and completion events, shaped like the engine's."""
-    yield {"seq": seq, "event": "trial_started", "time": "", "step": step.id, "day": step.day,
-           "phase": str(step.phase), "attempt": 1, "stiffness": k.tolist()}
-    yield {"seq": seq + 1, "event": "trial_completed", "time": "", "step": step.id,
+    yield {"seq": seq, "event": EventName.trial_started, "time": "", "step": step.id,
+           "day": step.day, "phase": str(step.phase), "attempt": 1, "stiffness": k.tolist()}
+    yield {"seq": seq + 1, "event": EventName.trial_completed, "time": "", "step": step.id,
            "day": step.day, "phase": str(step.phase), "attempt": 1, "status": "completed",
            "trained_stiffness": k[0].tolist(), "stiffness": k.tolist(),
            "damping": (10 * np.sqrt(k)).tolist(),

@@ -14,6 +14,7 @@ import time
 from hilo_protocol.drivers.base import SampleBlock
 from hilo_protocol.engine.operator import AutoOperator
 from hilo_protocol.engine.plan import Step
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event
 
 log = logging.getLogger("hilo_protocol")
@@ -64,45 +65,45 @@ class PlainConsole:
         """Log the event as one readable line."""
         kind = event["event"]
         step = event.get("step", "")
-        if kind == "trial_started":
+        if kind == EventName.trial_started:
             k = event["stiffness"]
             log.info("%-28s started %-14s attempt %d, K=[[%.0f, %.0f], [%.0f, %.0f]]", step,
                      _label(event), event.get("attempt", 1), k[0][0], k[0][1], k[1][0], k[1][1])
-        elif kind == "trial_completed":
+        elif kind == EventName.trial_completed:
             c = event["cost"]
             log.info("%-28s %-14s %s cost %.4f (effort %.4f, tracking %.4f, stiffness %.4f)",
                      step, _label(event), _k(event["trained_stiffness"]), c["total"],
                      c["effort"], c["tracking"], c["stiffness"])
-        elif kind == "generation_asked":
+        elif kind == EventName.generation_asked:
             log.info("generation %d asked: %d candidates", event["generation"],
                      len(event["candidates"]))
-        elif kind == "generation_told":
+        elif kind == EventName.generation_told:
             log.info("generation %d done: mean %s, sigma %.1f", event["generation"],
                      _k(event["mean"]), event["sigma"])
-        elif kind == "break_started":
+        elif kind == EventName.break_started:
             log.info("%-28s break of %.0f s", step, event["duration_s"])
-        elif kind == "break_completed":
+        elif kind == EventName.break_completed:
             how = "skipped by the operator" if event.get("skipped") else "done"
             log.info("%-28s break %s after %.0f s", step, how, event.get("rested_s", 0.0))
-        elif kind == "trial_aborted":
+        elif kind == EventName.trial_aborted:
             log.warning("%-28s aborted: %s", step, event["reason"])
-        elif kind == "trial_rejected":
+        elif kind == EventName.trial_rejected:
             log.warning("%-28s rejected by the operator; re-run with the same candidate", step)
-        elif kind == "session_paused":
+        elif kind == EventName.session_paused:
             log.info("paused%s; device in safe state", f" before {step}" if step else "")
-        elif kind == "session_resumed":
+        elif kind == EventName.session_resumed:
             log.info("resumed")
-        elif kind == "session_started":
+        elif kind == EventName.session_started:
             log.info("session started: pid %s, version %s, config copy %s", event.get("pid"),
                      event.get("version"), event.get("config_file"))
-        elif kind == "day_planned":
+        elif kind == EventName.day_planned:
             log.info("day %d planned: %d steps, %.0f s", event["day"], len(event["steps"]),
                      event["duration_s"])
-        elif kind == "config_change_accepted":
+        elif kind == EventName.config_change_accepted:
             log.warning("configuration change accepted: %s", "; ".join(event["changes"]))
-        elif kind == "session_interrupted":
+        elif kind == EventName.session_interrupted:
             log.warning("session interrupted: %s", event.get("reason"))
-        elif kind == "day_completed":
+        elif kind == EventName.day_completed:
             best = event.get("best")
             if best:
                 log.info("day %d complete: best %s (cost %.4f, %s); last mean %s",

@@ -25,6 +25,7 @@ from hilo_protocol.engine.session import (
     incomplete_earlier_days,
     prepare,
 )
+from hilo_protocol.storage.events import EventName
 
 
 def _clock(seconds: float) -> str:
@@ -58,7 +59,7 @@ def resume_details(prep: Prepared) -> list[str]:
         start = prep.progress.pending_start(step.id)
         if start is None:
             continue
-        if start["event"] == "trial_started":
+        if start["event"] == EventName.trial_started:
             out.append(f"{step.id} was cut short: it is journaled as aborted and re-run with "
                        f"the same candidate (attempt {start.get('attempt', 1) + 1})")
         else:

@@ -23,6 +23,7 @@ from hilo_protocol.engine.trials_table import render_trials_csv
 from hilo_protocol.errors import UserError
 from hilo_protocol.recording.reader import Recording, list_recordings
 from hilo_protocol.recording.schemas import Topic
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event, read_journal
 
 log = logging.getLogger(__name__)
@@ -159,7 +160,7 @@ def _generations(events: list[Event], initial_mean: np.ndarray, initial_cov: np.
     gens: dict[int, Generation] = {}
     mean, cov = initial_mean, initial_cov
     for e in events:
-        if e["event"] == "generation_asked":
+        if e["event"] == EventName.generation_asked:
             cands = sorted(e["candidates"], key=lambda c: c["index"])
             number = int(e["generation"])
             gens[number] = Generation(
@@ -167,7 +168,7 @@ def _generations(events: list[Event], initial_mean: np.ndarray, initial_cov: np.
                 sampled=np.array([c["sampled"] for c in cands], dtype=float),
                 applied=np.array([c["applied"] for c in cands], dtype=float),
                 costs=np.full(len(cands), np.nan))
-        elif e["event"] == "generation_told" and int(e["generation"]) in gens:
+        elif e["event"] == EventName.generation_told and int(e["generation"]) in gens:
             g = gens[int(e["generation"])]
             g.told, g.costs = True, np.asarray(e["costs"], dtype=float)
             g.mean_after = np.asarray(e["mean"], dtype=float)
@@ -237,13 +238,13 @@ def load_participant(root: Path) -> ParticipantData:
     events = read_journal(root / "journal.jsonl").events
     notes: list[str] = []
     trials = _trials_table(root, events, notes)
-    first = next((e for e in events if e["event"] == "session_started"), None)
+    first = next((e for e in events if e["event"] == EventName.session_started), None)
     settings: dict[str, Any] = (first or {}).get("settings", {})
     mean0 = np.asarray(settings.get("optimizer.mean0", [200.0, 200.0]), dtype=float)
     sigma0 = float(settings.get("optimizer.sigma0", 150.0))
     bounds = (np.asarray(settings.get("optimizer.lower", [0.0, 0.0]), dtype=float),
               np.asarray(settings.get("optimizer.upper", [400.0, 400.0]), dtype=float))
-    day_results = {int(e["day"]): e for e in events if e["event"] == "day_completed"}
+    day_results = {int(e["day"]): e for e in events if e["event"] == EventName.day_completed}
     timing = _add_times(root, trials, notes)
     return ParticipantData(
         id=str(settings.get("participant.id", root.name)), root=root, trials=trials,

@@ -17,6 +17,7 @@ from typing import Any
 
 from hilo_protocol.config.schema import PathSource, ReferencePathConfig
 from hilo_protocol.errors import UserError
+from hilo_protocol.storage.events import EventName
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ def file_sha256(file: Path) -> str:
 def journaled_path_file(events: Sequence[dict[str, Any]]) -> PathFile | None:
     """The path file the participant's latest session journaled (None: none did)."""
     for event in reversed(events):
-        if event.get("event") == "session_started":
+        if event.get("event") == EventName.session_started:
             record = PathFile.from_journal(event.get("path_file"))
             if record is not None:
                 return record

@@ -23,6 +23,7 @@ from hilo_protocol.config.schema import AppConfig, Phase
 from hilo_protocol.drivers.base import LEGS, SampleBlock
 from hilo_protocol.engine.plan import DayPlan, Step, compile_day
 from hilo_protocol.engine.progress import Progress, progress_from_events
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event
 
 #: Samples kept for the live figures (seconds at the device's rate).
@@ -175,26 +176,26 @@ class SessionView:
             self.events.append(event)
             self.progress = progress_from_events(self.events)
             kind = event["event"]
-            if kind in ("trial_started", "break_started"):
+            if kind in (EventName.trial_started, EventName.break_started):
                 self.running = self._step(event["step"])
                 self.started_mono = self._monotonic()
                 self.sample_t = 0.0
-                if kind == "trial_started":
+                if kind == EventName.trial_started:
                     self.attempt = int(event.get("attempt", 1))
                     self.stiffness = event.get("stiffness")
                     self.assisted = bool(np.any(np.asarray(self.stiffness or 0.0) > 0))
                     self._live.clear()
-            elif kind in ("trial_completed", "trial_aborted", "break_completed",
-                          "break_interrupted"):
+            elif kind in (EventName.trial_completed, EventName.trial_aborted,
+                          EventName.break_completed, EventName.break_interrupted):
                 self.running = None
                 self.started_mono = None
-            elif kind == "session_paused":
+            elif kind == EventName.session_paused:
                 self.paused, self.pause_requested = True, False
-            elif kind == "session_resumed":
+            elif kind == EventName.session_resumed:
                 self.paused = False
-            elif kind == "day_completed":
+            elif kind == EventName.day_completed:
                 self.finished = "day complete"
-            elif kind == "session_interrupted":
+            elif kind == EventName.session_interrupted:
                 self.finished = f"stopped safely ({event.get('reason', '')}) — rerun to resume"
                 self.paused = False
             self._note(event)
@@ -213,19 +214,19 @@ class SessionView:
     def _note(self, event: Event) -> None:
         kind, step = event["event"], event.get("step", "")
         stamp = str(event.get("time", ""))[11:19]
-        if kind == "trial_aborted":
+        if kind == EventName.trial_aborted:
             self.warnings.append(f"{stamp} {step} aborted: {event.get('reason')}")
-        elif kind == "trial_rejected":
+        elif kind == EventName.trial_rejected:
             self.warnings.append(f"{stamp} {step} rejected by the operator; re-run")
-        elif kind == "session_interrupted":
+        elif kind == EventName.session_interrupted:
             self.warnings.append(f"{stamp} session stopped: {event.get('reason')}")
-        elif kind == "config_change_accepted":
+        elif kind == EventName.config_change_accepted:
             self.warnings.append(f"{stamp} configuration change accepted")
-        elif kind == "break_completed" and event.get("skipped"):
+        elif kind == EventName.break_completed and event.get("skipped"):
             self.messages.append(f"{stamp} {step} skipped by the operator")
-        elif kind == "trial_completed":
+        elif kind == EventName.trial_completed:
             self.messages.append(f"{stamp} {step} cost {event['cost']['total']:.4f}")
-        elif kind == "session_started":
+        elif kind == EventName.session_started:
             self.messages.append(f"{stamp} {event.get('message', 'session started')}")
 
     def warn(self, text: str) -> None:
@@ -345,7 +346,7 @@ class SessionView:
             progress = self.progress
             current = self.current()
         opt = self.app.optimizer
-        told = [e for e in events if e["event"] == "generation_told"]
+        told = [e for e in events if e["event"] == EventName.generation_told]
         sigma = float(told[-1]["sigma"]) if told else float(opt.sigma0)
         mean = list(told[-1]["mean"]) if told else list(opt.mean0)
         generation = None

@@ -17,6 +17,7 @@ from rich.text import Text
 
 from hilo_protocol.console.state import k_text
 from hilo_protocol.engine.progress import progress_from_events
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event
 
 
@@ -100,14 +101,15 @@ def day_summary(events: list[Event], study: str, participant: str, day: int,
     """The summary of ``day`` from the journal's ``events``."""
     progress = progress_from_events(events)
     best = progress.best()
-    rejected = {(e["step"], e.get("attempt")) for e in events if e["event"] == "trial_rejected"}
+    rejected = {(e["step"], e.get("attempt")) for e in events
+                if e["event"] == EventName.trial_rejected}
     summary = DaySummary(study, participant, day, day in progress.days_completed,
                          None if best is None else {"step": best["step"],
                                                     "stiffness": best["trained_stiffness"],
                                                     "cost": best["cost"]["total"]},
                          progress.last_mean(), folder=folder)
     for e in events:
-        if e["event"] != "trial_completed" or e.get("day") != day or \
+        if e["event"] != EventName.trial_completed or e.get("day") != day or \
                 (e["step"], e.get("attempt")) in rejected:
             continue
         summary.trials += 1

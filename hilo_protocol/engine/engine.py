@@ -31,6 +31,7 @@ from hilo_protocol.errors import DeviceFault, SessionInterrupted, TrialRejected
 from hilo_protocol.optimizer import Optimizer
 from hilo_protocol.seeds import derive_seed
 from hilo_protocol.storage.crash import crashpoint
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event, Journal
 
 log = logging.getLogger(__name__)
@@ -70,15 +71,18 @@ class Engine:
         self.observers = Observers(parts.observers, self._journal_failure)
 
     # -- journal + observers ---------------------------------------------------------
-    def emit(self, event: str, **fields: Any) -> Event:
+    def emit(self, event: EventName, **fields: Any) -> Event:
         """Journal an event durably, then tell the observers (isolated: see
-        :class:`~hilo_protocol.engine.observers.Observers`)."""
-        record = self.p.journal.append(event, **fields)
+        :class:`~hilo_protocol.engine.observers.Observers`).
+
+        ``event`` must be declared in :class:`EventName` (a ``ValueError`` otherwise).
+        """
+        record = self.p.journal.append(EventName(event), **fields)
         self.observers.event(record)
         return record
 
     def _journal_failure(self, failure: ObserverFailure) -> None:
-        self.emit("observer_failed", day=self.app.day, **failure.fields())
+        self.emit(EventName.observer_failed, day=self.app.day, **failure.fields())
 
     @property
     def progress(self) -> Progress:
@@ -103,7 +107,7 @@ class Engine:
         progress = self.progress
         if self.app.day not in progress.days_completed:
             best = progress.best()
-            self.emit("day_completed", day=self.app.day,
+            self.emit(EventName.day_completed, day=self.app.day,
                       best=None if best is None else {
                           "step": best["step"], "stiffness": best["trained_stiffness"],
                           "cost": best["cost"]["total"]},
@@ -152,14 +156,14 @@ class Engine:
         Waiting for a person is wall-clock time whatever the engine's clock is.
         """
         where = {"step": step.id} if step is not None else {}
-        self.emit("session_paused", day=self.app.day, **where)
+        self.emit(EventName.session_paused, day=self.app.day, **where)
         log.info("paused; resume to continue")
         while True:
             command = self.p.operator.poll()
             if command == Command.stop:
                 raise SessionInterrupted("operator stop")
             if command == Command.resume:
-                self.emit("session_resumed", day=self.app.day, **where)
+                self.emit(EventName.session_resumed, day=self.app.day, **where)
                 log.info("resumed")
                 return
             time.sleep(POLL_S)
@@ -175,15 +179,15 @@ class Engine:
         pending = self.progress.pending_start(step.id)
         started_at = float(pending["started_at"]) if pending else time.time()
         if pending is None:
-            self.emit("break_started", step=step.id, day=step.day, duration_s=step.duration_s,
-                      started_at=started_at)
+            self.emit(EventName.break_started, step=step.id, day=step.day,
+                      duration_s=step.duration_s, started_at=started_at)
         self.p.driver.safe_state()
         self.p.driver.rest(step.duration_s)
         remaining = min(step.duration_s, max(0.0, step.duration_s - (time.time() - started_at)))
         if not isinstance(self.p.clock, SimulatedClock) and pending is None:
             remaining = step.duration_s
         skipped = self._wait(remaining)
-        self.emit("break_completed", step=step.id, day=step.day, duration_s=step.duration_s,
+        self.emit(EventName.break_completed, step=step.id, day=step.day, duration_s=step.duration_s,
                   rested_s=round(time.time() - started_at, 3), skipped=skipped,
                   device_state=self.p.driver.state())
 
@@ -212,7 +216,7 @@ class Engine:
             raise RuntimeError(f"optimiser is at generation {opt.generation + 1}, "
                                f"the plan at {generation}")
         candidates = opt.ask()
-        self.emit("generation_asked", generation=generation, candidates=[
+        self.emit(EventName.generation_asked, generation=generation, candidates=[
             {"index": c.index, "sampled": list(c.sampled), "applied": list(c.applied)}
             for c in candidates])
         self.p.save_optimizer(opt)
@@ -240,7 +244,7 @@ class Engine:
         untrained = participant.untrained_stiffness if assisted else 0.0
         stiffness = leg_stiffness(trained_k or [0.0, 0.0], untrained, self.trained_index)
         attempt = self.progress.aborted.get(step.id, 0) + 1
-        self.emit("trial_started", step=step.id, day=step.day, phase=str(step.phase),
+        self.emit(EventName.trial_started, step=step.id, day=step.day, phase=str(step.phase),
                   attempt=attempt, stiffness=stiffness.tolist(), **identity)
         command = TrialCommand(step_id=step.id, duration_s=step.duration_s, stiffness=stiffness,
                                assisted=assisted,
@@ -251,30 +255,31 @@ class Engine:
                                              on_block=lambda b: self._samples(step, b))
         except TrialRejected:
             self.p.driver.safe_state()
-            self.emit("trial_aborted", step=step.id, day=step.day, attempt=attempt,
+            self.emit(EventName.trial_aborted, step=step.id, day=step.day, attempt=attempt,
                       reason="rejected by the operator")
             return self.run_trial(step)
         crashpoint("trial.after_samples")
         if not result.completed:
-            self.emit("trial_aborted", step=step.id, day=step.day, attempt=attempt,
+            self.emit(EventName.trial_aborted, step=step.id, day=step.day, attempt=attempt,
                       reason=result.fault or "device did not complete the trial",
                       n_samples=len(result.samples), diagnostics=result.diagnostics)
             raise DeviceFault(result.fault or f"trial {step.id} did not complete")
         cost = score_trial(result.samples, result.stiffness, step.discard_s, self.trained_index,
                            self.app.cost.legs, self.p.weights)
         applied = result.stiffness[self.trained_index]
-        completed = self.emit("trial_completed", step=step.id, day=step.day, phase=str(step.phase),
-                  attempt=attempt, status="completed", **identity,
-                  trained_stiffness=[float(applied[0]), float(applied[1])],
-                  stiffness=np.asarray(result.stiffness).tolist(),
-                  damping=np.asarray(result.damping).tolist(),
-                  cost={"total": cost.total, "effort": cost.effort, "tracking": cost.tracking,
-                        "stiffness": cost.stiffness},
-                  n_samples=len(result.samples), discard_s=step.discard_s,
-                  diagnostics=result.diagnostics,
-                  device_state=self.p.driver.state())
+        completed = self.emit(
+            EventName.trial_completed, step=step.id, day=step.day, phase=str(step.phase),
+            attempt=attempt, status="completed", **identity,
+            trained_stiffness=[float(applied[0]), float(applied[1])],
+            stiffness=np.asarray(result.stiffness).tolist(),
+            damping=np.asarray(result.damping).tolist(),
+            cost={"total": cost.total, "effort": cost.effort, "tracking": cost.tracking,
+                  "stiffness": cost.stiffness},
+            n_samples=len(result.samples), discard_s=step.discard_s,
+            diagnostics=result.diagnostics,
+            device_state=self.p.driver.state())
         if self.app.protocol.review and not self.p.operator.review(completed):
-            self.emit("trial_rejected", step=step.id, day=step.day, attempt=attempt,
+            self.emit(EventName.trial_rejected, step=step.id, day=step.day, attempt=attempt,
                       reason="rejected by the operator")
             return self.run_trial(step)
         self.p.after_trial(self.p.journal.events)
@@ -297,7 +302,7 @@ class Engine:
         assert opt is not None
         ordered = [costs[i] for i in range(len(record.candidates))]
         tell_optimizer(opt, step.generation, ordered)
-        self.emit("generation_told", generation=step.generation, costs=ordered,
+        self.emit(EventName.generation_told, generation=step.generation, costs=ordered,
                   mean=[float(x) for x in opt.mean], sigma=float(opt.sigma),
                   covariance=np.asarray(opt.covariance).tolist(),
                   recommended=[float(x) for x in opt.recommendation], status=opt.status())

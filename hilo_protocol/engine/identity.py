@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from hilo_protocol.errors import UserError
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event
 
 #: The keys of ``session_started.settings`` that name the journal's owner.
@@ -30,7 +31,7 @@ def journal_owners(events: list[Event]) -> list[tuple[str | None, str | None]]:
     """
     owners = []
     for event in events:
-        if event.get("event") == "session_started":
+        if event.get("event") == EventName.session_started:
             settings = event.get("settings") or {}
             owners.append((settings.get(PARTICIPANT_KEY), settings.get(STUDY_KEY)))
     return owners

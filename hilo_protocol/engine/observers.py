@@ -78,7 +78,7 @@ class ObserverFailure:
                 "message": self.message, "critical": self.critical, **where}
 
 
-#: Journals a failure (the engine's ``emit("observer_failed", ...)``).
+#: Journals a failure (the engine emits it as ``EventName.observer_failed``).
 FailureSink = Callable[[ObserverFailure], None]
 
 

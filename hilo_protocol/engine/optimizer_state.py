@@ -36,6 +36,7 @@ from hilo_protocol.engine.progress import Progress, progress_from_events
 from hilo_protocol.errors import UserError
 from hilo_protocol.optimizer import Optimizer, OptimizerSettings, make_optimizer
 from hilo_protocol.storage.atomic import atomic_write
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event
 
 log = logging.getLogger(__name__)
@@ -81,9 +82,9 @@ def populations_digest(events: Sequence[Event], told: int, pending: bool) -> str
     asked: dict[int, Any] = {}
     costs: dict[int, Any] = {}
     for event in events:
-        if event["event"] == "generation_asked":
+        if event["event"] == EventName.generation_asked:
             asked[event["generation"]] = event["candidates"]
-        elif event["event"] == "generation_told":
+        elif event["event"] == EventName.generation_told:
             costs[event["generation"]] = event["costs"]
     covered = []
     for generation in range(1, told + 1 + int(pending)):
@@ -178,7 +179,7 @@ def _journal_mismatch(opt: Optimizer, progress: Progress, events: Sequence[Event
             return (f"its pending population is not generation {record.generation}'s as "
                     "journaled")
     elif opt.generation > 0:
-        told_events = [e for e in events if e["event"] == "generation_told"
+        told_events = [e for e in events if e["event"] == EventName.generation_told
                        and e["generation"] == opt.generation]
         if not told_events or ([float(x) for x in opt.mean] != list(told_events[-1]["mean"])
                                or float(opt.sigma) != told_events[-1]["sigma"]):

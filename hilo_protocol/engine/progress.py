@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event
 
 
@@ -50,7 +51,7 @@ class Progress:
     def optimisation_trials(self) -> list[Event]:
         """Completed optimisation trials in the order they ran."""
         return [e for e in self.completed.values()
-                if e["event"] == "trial_completed" and e.get("generation") is not None]
+                if e["event"] == EventName.trial_completed and e.get("generation") is not None]
 
     def best(self) -> Event | None:
         """The optimisation trial with the lowest observed cost (first one on ties)."""
@@ -71,28 +72,28 @@ class Progress:
 
 def _apply(p: Progress, e: Event) -> None:
     kind = e["event"]
-    if kind == "session_started":
+    if kind == EventName.session_started:
         p.sessions += 1
         p.first_session = p.first_session or e
-    elif kind == "day_planned":
+    elif kind == EventName.day_planned:
         p.plans[e["day"]] = e
-    elif kind in ("trial_started", "break_started"):
+    elif kind in (EventName.trial_started, EventName.break_started):
         p.started[e["step"]] = e
-    elif kind in ("trial_completed", "break_completed"):
+    elif kind in (EventName.trial_completed, EventName.break_completed):
         p.completed[e["step"]] = e
         p.device_state = e.get("device_state", p.device_state)
-    elif kind == "trial_rejected":
+    elif kind == EventName.trial_rejected:
         p.completed.pop(e["step"], None)
         p.aborted[e["step"]] = p.aborted.get(e["step"], 0) + 1
-    elif kind == "trial_aborted":
+    elif kind == EventName.trial_aborted:
         p.aborted[e["step"]] = p.aborted.get(e["step"], 0) + 1
         p.started.pop(e["step"], None)
-    elif kind == "generation_asked":
+    elif kind == EventName.generation_asked:
         p.generations[e["generation"]] = GenerationRecord(e["generation"], e["candidates"])
-    elif kind == "generation_told":
+    elif kind == EventName.generation_told:
         record = p.generations[e["generation"]]
         record.told, record.mean = True, e.get("recommended", e["mean"])
-    elif kind == "day_completed":
+    elif kind == EventName.day_completed:
         p.days_completed.add(e["day"])
         p.device_state = e.get("device_state", p.device_state)
 

@@ -59,6 +59,7 @@ from hilo_protocol.recording import Recorder, recording_path
 from hilo_protocol.reference_path import ReferencePath
 from hilo_protocol.seeds import derive_seed
 from hilo_protocol.storage.atomic import atomic_write, critical_section
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.folder import ParticipantFolder, remove_made
 from hilo_protocol.storage.journal import Event, Journal, read_journal
 from hilo_protocol.storage.lock import ParticipantLock
@@ -172,8 +173,8 @@ def _resume_bookkeeping(engine: Engine, prep: Prepared) -> None:
     progress = engine.progress
     for step in prep.plan.steps:
         start = progress.pending_start(step.id)
-        if start is not None and start["event"] == "trial_started":
-            engine.emit("trial_aborted", step=step.id, day=step.day,
+        if start is not None and start["event"] == EventName.trial_started:
+            engine.emit(EventName.trial_aborted, step=step.id, day=step.day,
                         attempt=start.get("attempt", 1),
                         reason="the previous process ended during the trial")
 
@@ -315,7 +316,7 @@ class Session:
             return self._record(journal, observers, operator)
         except SessionInterrupted as stop:  # while the session was being set up or closed
             with critical_section():
-                journal.append("session_interrupted", day=app.day, reason=stop.signal_name)
+                journal.append(EventName.session_interrupted, day=app.day, reason=stop.signal_name)
             log.warning("stopped (%s) outside a step; rerun the same command to resume",
                         stop.signal_name)
             return EXIT_INTERRUPTED
@@ -368,17 +369,18 @@ class Session:
             clock=self.clock))
         try:
             config_file = _write_config_copy(prep, session_number)
-            engine.emit("session_started", day=app.day, resumed=progress.sessions > 0,
+            engine.emit(EventName.session_started, day=app.day, resumed=progress.sessions > 0,
                         pid=os.getpid(), host=socket.gethostname(), version=__version__,
                         config_file=config_file, settings=prep.settings,
                         stale_lock=self.lock.previous_holder, message=describe_resume(prep),
                         path_file=prep.path_file.journal() if prep.path_file else None)
             if self.snapshot_rejected is not None:
-                engine.emit("optimizer_state_rejected", reason=self.snapshot_rejected)
+                engine.emit(EventName.optimizer_state_rejected, reason=self.snapshot_rejected)
             if prep.drift:
-                engine.emit("config_change_accepted", changes=prep.drift)
+                engine.emit(EventName.config_change_accepted, changes=prep.drift)
             if app.day not in progress.plans:
-                engine.emit("day_planned", day=app.day, steps=[s.id for s in prep.plan.steps],
+                engine.emit(EventName.day_planned, day=app.day,
+                            steps=[s.id for s in prep.plan.steps],
                             validation_order=[[str(c) for c in r]
                                               for r in prep.plan.validation_order],
                             duration_s=prep.plan.duration_s)
@@ -387,19 +389,20 @@ class Session:
             driver.start_day(app.day, progress.device_state)
             engine.run()
             after_trial(journal.events)
-            engine.emit("session_ended", day=app.day, status="day_completed")
+            engine.emit(EventName.session_ended, day=app.day, status=EventName.day_completed.value)
             return 0
         except SessionInterrupted as stop:
             with critical_section():
                 _stop_safely(engine, driver, f"operator stop ({stop.signal_name})")
-                engine.emit("session_interrupted", day=app.day, reason=stop.signal_name)
+                engine.emit(EventName.session_interrupted, day=app.day, reason=stop.signal_name)
             log.warning("session stopped safely (%s); rerun the same command to resume",
                         stop.signal_name)
             return EXIT_INTERRUPTED
         except DeviceFault as fault:
             with critical_section():
                 _stop_safely(engine, driver, f"device fault: {fault}")
-                engine.emit("session_interrupted", day=app.day, reason=f"device fault: {fault}")
+                engine.emit(EventName.session_interrupted, day=app.day,
+                            reason=f"device fault: {fault}")
             log.error("device fault: %s — device in safe state; rerun to resume", fault)
             return EXIT_DEVICE_FAULT
         except StorageError as error:
@@ -407,7 +410,7 @@ class Session:
                 # journaled if the journal still takes it; else the resume finds the
                 # trial unfinished and journals it then
                 _stop_safely(engine, driver, f"storage: {error}")
-                engine.emit("session_interrupted", day=app.day, reason=f"storage: {error}")
+                engine.emit(EventName.session_interrupted, day=app.day, reason=f"storage: {error}")
             return _storage_stopped(error)
 
 
@@ -420,7 +423,7 @@ def _storage_stopped(error: StorageError) -> int:
 
 def _catch_up_trials_csv(path: Path, events: list[Event]) -> None:
     """Rewrite ``trials.csv`` if it lags the journal (its last write failed)."""
-    if not any(e["event"] == "trial_completed" for e in events):
+    if not any(e["event"] == EventName.trial_completed for e in events):
         return
     with storage_errors(path):
         if not path.exists() or path.read_bytes() != render_trials_csv(events):
@@ -436,9 +439,9 @@ def _stop_safely(engine: Engine, driver: object, reason: str) -> None:
         progress = engine.progress
         if step is not None and progress.pending_start(step.id) is not None:
             if step.is_trial:
-                engine.emit("trial_aborted", step=step.id, day=step.day,
+                engine.emit(EventName.trial_aborted, step=step.id, day=step.day,
                             attempt=progress.pending_start(step.id).get("attempt", 1),
                             reason=reason)
             else:
-                engine.emit("break_interrupted", step=step.id, day=step.day, reason=reason,
+                engine.emit(EventName.break_interrupted, step=step.id, day=step.day, reason=reason,
                             at=time.strftime("%Y-%m-%dT%H:%M:%S%z"))

@@ -7,6 +7,7 @@ import io
 from pathlib import Path
 
 from hilo_protocol.storage.atomic import atomic_write
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event
 
 COLUMNS = (
@@ -46,10 +47,10 @@ def render_trials_csv(events: list[Event]) -> bytes:
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=COLUMNS, lineterminator="\n")
     writer.writeheader()
-    rejected = {(e["step"], e["attempt"]) for e in events if e["event"] == "trial_rejected"}
+    rejected = {(e["step"], e["attempt"]) for e in events if e["event"] == EventName.trial_rejected}
     for event in events:
         attempt = (event.get("step"), event.get("attempt"))
-        if event["event"] == "trial_completed" and attempt not in rejected:
+        if event["event"] == EventName.trial_completed and attempt not in rejected:
             writer.writerow(trial_row(event))
     return buffer.getvalue().encode()
 

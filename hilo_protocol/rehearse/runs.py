@@ -19,6 +19,7 @@ import numpy as np
 from hilo_protocol.config.load import load_yaml, validate
 from hilo_protocol.config.schema import AppConfig
 from hilo_protocol.errors import UserError
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event, read_journal
 
 __all__ = ["Run", "find_runs", "load_run", "optimizer_label"]
@@ -79,25 +80,25 @@ def load_run(folder: Path) -> Run:
     """Read one participant folder; UserError naming the file if it cannot be used."""
     read = read_journal(folder / "journal.jsonl")
     events = read.events
-    started = [e for e in events if e["event"] == "session_started"]
+    started = [e for e in events if e["event"] == EventName.session_started]
     if not started:
         raise UserError(f"{folder}: the journal has no session")
     config = folder / started[0].get("config_file", "sessions/d1-session01.yaml")
     if not config.is_file():
         raise UserError(f"{config}: missing (the session's config copy)")
     app = validate(load_yaml(config))
-    opt = [e for e in events if e["event"] == "trial_completed"
+    opt = [e for e in events if e["event"] == EventName.trial_completed
            and e.get("generation") is not None]
     validation = [{"day": e["day"], "round": e["round"], "condition": e["condition"],
                    "cost": e["cost"]["total"], "stiffness": e["trained_stiffness"]}
-                  for e in events if e["event"] == "trial_completed"
+                  for e in events if e["event"] == EventName.trial_completed
                   and e.get("phase") == "validation"]
     return Run(folder=folder, app=app, label=optimizer_label(started[0].get("settings", {})),
                stiffness=np.array([e["trained_stiffness"] for e in opt], dtype=float
                                   ).reshape(-1, 2),
                cost=np.array([e["cost"]["total"] for e in opt], dtype=float),
                generation=np.array([e["generation"] for e in opt], dtype=int),
-               told={e["generation"]: e for e in events if e["event"] == "generation_told"},
+               told={e["generation"]: e for e in events if e["event"] == EventName.generation_told},
                validation=validation)
 
 

@@ -127,8 +127,12 @@ class Journal:
         return len(self.events) + 1
 
     def append(self, event: str, **fields: Any) -> Event:
-        """Write one event durably (flushed and fsync'd) and return it."""
-        record: Event = {"seq": self.next_seq, "event": event,
+        """Write one event durably (flushed and fsync'd) and return it.
+
+        ``event`` is its name, an :class:`~hilo_protocol.storage.events.EventName` (kept
+        as the plain string it is on disk, so a record read back is equal and alike).
+        """
+        record: Event = {"seq": self.next_seq, "event": str(event),
                          "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **fields}
         line = encode_event(record)
         half = len(line) // 2

@@ -44,6 +44,7 @@ from hilo_protocol.console.state import SessionView
 from hilo_protocol.drivers.base import LEGS, SampleBlock
 from hilo_protocol.engine.plan import DayPlan, Step
 from hilo_protocol.reference_path import ReferencePath
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event
 
 log = logging.getLogger("hilo_protocol")
@@ -184,19 +185,19 @@ class FeedbackState:
         finally:
             self._fold_time = None
         kind = event["event"]
-        if kind == "session_started" and self.announce:
+        if kind == EventName.session_started and self.announce:
             log.info("%s", self.announce)  # inside the console's screen, once it is up
-        elif kind == "trial_started":
+        elif kind == EventName.trial_started:
             step = self._steps.get(event.get("step", ""))
             self._discard_s = step.discard_s if step is not None else 0.0
             self._reset_samples()
-        elif kind == "trial_completed":
+        elif kind == EventName.trial_completed:
             self._previous_score = self._last_score
             self._last_score = score_percent(self._counted_inside, self._counted)
             self._reset_samples()
-        elif kind == "trial_rejected":
+        elif kind == EventName.trial_rejected:
             self._last_score = self._previous_score
-        elif kind == "trial_aborted":
+        elif kind == EventName.trial_aborted:
             self._reset_samples()
 
     def _reset_samples(self) -> None:
