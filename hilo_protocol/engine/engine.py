@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -50,7 +50,7 @@ class EngineParts:
     save_optimizer: Callable[[Optimizer], None]
     after_trial: Callable[[list[Event]], None]
     #: Told every event and block, in order; a :class:`Subscriber` marks one critical.
-    observers: list[Observer | Subscriber] = field(default_factory=list)
+    observers: Sequence[Observer | Subscriber] = field(default_factory=list)
     operator: Operator = field(default_factory=AutoOperator)
     clock: Clock = field(default_factory=SimulatedClock)
 

@@ -15,7 +15,7 @@ import os
 import signal
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -212,7 +212,7 @@ def study_days(app: AppConfig) -> list[int]:
     return [d for d in range(1, app.protocol.days + 1) if d not in done]
 
 
-def run_session(app: AppConfig, observers: list[Observer | Subscriber] | None = None,
+def run_session(app: AppConfig, observers: Sequence[Observer | Subscriber] | None = None,
                 operator: Operator | None = None) -> int:
     """Run (or resume) the configured day; return the process exit code.
 
@@ -307,7 +307,7 @@ class Session:
     #: Why the optimiser snapshot on disk was rejected (rebuilt from the journal), if it was.
     snapshot_rejected: str | None = None
 
-    def open(self, observers: list[Observer | Subscriber], operator: Operator) -> int:
+    def open(self, observers: Sequence[Observer | Subscriber], operator: Operator) -> int:
         """Create the session's files and run it; the exit code."""
         app = self.prep.app
         self.prep.folder.create(recordings=app.record)
@@ -326,7 +326,7 @@ class Session:
         finally:
             journal.close()
 
-    def _record(self, journal: Journal, observers: list[Observer | Subscriber],
+    def _record(self, journal: Journal, observers: Sequence[Observer | Subscriber],
                 operator: Operator) -> int:
         """Open the session's recording (``record=true``) around :meth:`_run`."""
         app, prep = self.prep.app, self.prep
@@ -347,7 +347,7 @@ class Session:
         recorder.close()  # a StorageError: the recording's summary could not be written
         return code
 
-    def _run(self, journal: Journal, observers: list[Observer | Subscriber], operator: Operator,
+    def _run(self, journal: Journal, observers: Sequence[Observer | Subscriber], operator: Operator,
              session_number: int) -> int:
         prep, driver = self.prep, self.driver
         app = prep.app
