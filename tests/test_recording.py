@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from hilo_protocol.config.schema import CostLegs, Phase
 from hilo_protocol.cost import CostWeights
@@ -27,7 +28,6 @@ from hilo_protocol.recording import (
     Recorder,
     Recording,
     RecordingNotFound,
-    SampleEncoding,
     Topic,
     iter_costs,
     iter_events,
@@ -36,6 +36,7 @@ from hilo_protocol.recording import (
     load_trial,
     recording_path,
 )
+from hilo_protocol.recording.schemas import RECORDED_TOPICS
 from hilo_protocol.storage.folder import ParticipantFolder
 
 REPO = Path(__file__).resolve().parents[1]
@@ -192,9 +193,8 @@ def validate(value: Any, schema: dict[str, Any], where: str = "$") -> None:
 
 
 # -- tests -------------------------------------------------------------------------------
-@pytest.mark.parametrize("encoding", list(SampleEncoding))
-def test_samples_round_trip_bit_exact(folder: ParticipantFolder, encoding: str) -> None:
-    samples = full_session(folder, sample_encoding=encoding)
+def test_samples_round_trip_bit_exact(folder: ParticipantFolder) -> None:
+    samples = full_session(folder)
     for step in STEPS:
         trial = load_trial(folder, step.id)
         want = samples[step.id]
@@ -214,59 +214,102 @@ def test_seeking_reader_lists_topics_and_schemas(folder: ParticipantFolder) -> N
         summary = make_reader(fh).get_summary()
     assert summary is not None and summary.statistics is not None
     topics = {c.topic: c for c in summary.channels.values()}
-    assert set(topics) == {str(t) for t in Topic}
-    for channel in topics.values():
-        assert channel.message_encoding == "json"
+    assert set(topics) == {str(t) for t in RECORDED_TOPICS} and "/joints" not in topics
+    for topic, channel in topics.items():
         schema = summary.schemas[channel.schema_id]
+        if topic == "/joint_samples":
+            assert (channel.message_encoding, schema.encoding) == ("cdr", "ros2msg")
+            assert schema.name == "hilo/msg/JointSample"
+            continue
+        assert channel.message_encoding == "json"
         assert schema.encoding == "jsonschema" and json.loads(schema.data)["type"] == "object"
     counts = {summary.channels[c].topic: n
               for c, n in summary.statistics.channel_message_counts.items()}
     assert counts["/costs"] == 3 and counts["/optimizer"] == 1 and counts["/config"] == 1
-    assert counts["/joints"] == 3 * 20  # 20 s trials in messages of 1 s
+    assert counts["/joint_samples"] == 3 * 2000  # a message per sample
+    # chunks of at most one second of samples (what a kill -9 can lose)
+    sample_chunks = [c for c in summary.chunk_indexes
+                     if set(c.message_index_offsets) == {topics["/joint_samples"].id}]
+    assert len(sample_chunks) == 3 * 20
+    assert all(c.message_end_time - c.message_start_time < 10**9 for c in sample_chunks)
 
 
-@pytest.mark.parametrize("encoding", list(SampleEncoding))
-def test_every_message_decodes_with_its_schema_alone(folder: ParticipantFolder,
-                                                     encoding: str) -> None:
-    full_session(folder, sample_encoding=encoding)
+def ros2_messages(path: Path, topics: list[str] | None = None
+                  ) -> list[tuple[str, int, Any]]:
+    """(topic, log time, decoded message) of every message, decoded as Foxglove does:
+    the mcap reader with the ROS 2 decoder (CDR) and plain JSON, none of our package."""
+    out = []
+    factory = Ros2DecoderFactory()
+    with open(path, "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages(topics):
+            assert schema is not None
+            if channel.message_encoding == "cdr":
+                decoder = factory.decoder_for("cdr", schema)
+                assert decoder is not None
+                out.append((channel.topic, message.log_time, decoder(message.data)))
+            else:
+                out.append((channel.topic, message.log_time, json.loads(message.data)))
+    return out
+
+
+def test_every_message_decodes_with_its_schema_alone(folder: ParticipantFolder) -> None:
+    full_session(folder)
     [path] = list_recordings(folder)
     seen = set()
     with open(path, "rb") as fh:
         for schema, channel, message in make_reader(fh).iter_messages():
             assert schema is not None
-            body = json.loads(message.data)  # strict JSON: no NaN or Infinity
-            validate(body, json.loads(schema.data), channel.topic)
             seen.add(channel.topic)
-            if channel.topic == "/joints":
-                assert 0 < body["n"] <= RATE  # at most one second of samples per message
-                assert message.log_time == body["t0_ns"] + round(
-                    float(_column(body, json.loads(schema.data), "time_s")[0]) * 1e9)
-    assert seen == {str(t) for t in Topic}
+            if channel.message_encoding == "json":
+                body = json.loads(message.data)  # strict JSON: no NaN or Infinity
+                validate(body, json.loads(schema.data), channel.topic)
+    assert seen == {str(t) for t in RECORDED_TOPICS}
 
 
-def _column(body: dict[str, Any], schema: dict[str, Any], name: str) -> np.ndarray:
-    """Decode one column as a reader without our code would, from the schema."""
-    prop = schema["properties"][name]
-    if prop.get("contentEncoding") == "base64":
-        return np.frombuffer(base64.b64decode(body[name]), dtype=prop["x-dtype"])
-    return np.array([np.nan if v is None else v for v in body[name]], dtype=float)
+def test_foxglove_plots_numbers_one_message_per_sample(folder: ParticipantFolder) -> None:
+    """What Foxglove's Plot panel needs: every joint field of ``/joint_samples`` a number,
+    one message per sample, log time = the sample's device time (trial start + time_s)."""
+    samples = full_session(folder)
+    [path] = list_recordings(folder)
+    decoded = ros2_messages(path, ["/joint_samples", "/steps", "/costs"])
+    starts = {m["step"]: t for topic, t, m in decoded
+              if topic == "/steps" and m["status"] == "started"}
+    costs = {m["step"]: m for topic, _, m in decoded if topic == "/costs"}
+    by_step: dict[str, list[tuple[int, Any]]] = {}
+    for topic, t, m in decoded:
+        if topic == "/joint_samples":
+            by_step.setdefault(m.step, []).append((t, m))
+    assert set(by_step) == {s.id for s in STEPS}
+    for step in STEPS:
+        got, want = by_step[step.id], samples[step.id]
+        assert len(got) == costs[step.id]["n_samples"] == len(want)  # one per sample
+        for i, (t, m) in enumerate(got):
+            for name in ("time_s", "angle_left_hip", "angle_left_knee", "reference_left_hip",
+                         "reference_left_knee", "torque_right_knee", "stiffness_left_hip"):
+                value = getattr(m, name)
+                assert type(value) is float, (name, value)  # a number, never a string
+            assert m.attempt == 1
+            assert t == starts[step.id] + round(m.time_s * 1e9)  # the sample's own time
+            assert m.angle_left_hip == want.angle[i, 0, 0]  # bit for bit
+            assert m.reference_right_knee == want.reference[i, 1, 1]
+            assert m.stiffness_left_hip == stiffness_of(step)[0, 0]
 
 
 def independent_cost(path: Path, step_id: str) -> tuple[float, float, float]:
-    """Eq. 1 from the raw file: mcap + json + the schema, none of our package."""
-    cols: dict[str, list[np.ndarray]] = {}
+    """Eq. 1 from the raw file: mcap, its ROS 2 decoder and json, none of our package."""
+    cols: dict[str, list[float]] = {}
     completed = None
-    with open(path, "rb") as fh:
-        for schema, channel, message in make_reader(fh).iter_messages(["/joints", "/costs"]):
-            body = json.loads(message.data)
-            if body["step"] != step_id:
-                continue
-            if channel.topic == "/costs":
-                completed = body
-                continue
-            for name in SAMPLE_COLUMNS:
-                cols.setdefault(name, []).append(_column(body, json.loads(schema.data), name))
-    c = {k: np.concatenate(v) for k, v in cols.items()}
+    for topic, _, m in ros2_messages(path, ["/joint_samples", "/costs"]):
+        if topic == "/costs":
+            if m["step"] == step_id:
+                completed = m
+            continue
+        if m.step != step_id:
+            continue
+        for name in SAMPLE_COLUMNS:
+            cols.setdefault(name, []).append(getattr(m, name))
+    assert completed is not None
+    c = {k: np.array(v) for k, v in cols.items()}
     keep = c["time_s"] >= completed["discard_s"] - 1e-9
     u = np.stack([c["torque_left_hip"][keep], c["torque_left_knee"][keep]], axis=1)
     e = np.degrees(np.stack([c["tracking_error_left_hip"][keep],
@@ -490,16 +533,111 @@ def test_ctrl_c_finishes_the_file(tmp_path: Path) -> None:
 
 
 def test_docs_describe_every_topic_and_field() -> None:
-    from hilo_protocol.recording.schemas import schema_for
+    from hilo_protocol.recording.joint_sample import FLOAT_FIELDS
+    from hilo_protocol.recording.schemas import SampleEncoding, schema_for
 
     text = (REPO / "docs" / "recordings.md").read_text()
     for topic in Topic:
         assert f"`{topic}`" in text, topic
-        for encoding in SampleEncoding:
-            for name in schema_for(topic, encoding)["properties"]:
-                if name in SAMPLE_COLUMNS[2:]:
-                    name = name.split("_")[0]  # documented per quantity
-                assert f"`{name}" in text, f"{topic}.{name} undocumented"
+        if topic == Topic.JOINT_SAMPLES:
+            names = [*FLOAT_FIELDS, "attempt", "step"]
+        else:
+            names = [n for e in SampleEncoding for n in schema_for(topic, e)["properties"]]
+        for name in names:
+            if name in FLOAT_FIELDS[2:] or name in SAMPLE_COLUMNS[2:]:
+                name = name.rsplit("_", 2)[0]  # documented per quantity
+            assert f"`{name}" in text, f"{topic}.{name} undocumented"
+
+
+FORMAT_1 = REPO / "tests" / "fixtures" / "recording-v1" / "S1"
+
+
+def test_reads_recordings_of_format_1(tmp_path: Path) -> None:
+    """A recording of the release before (``/joints`` blocks, base64 columns) reads as
+    before: samples bit for bit, attempts, costs; and after a kill (no summary)."""
+    steps = [Step(f"d1/bout1/trial{t}", 1, StepKind.TRIAL, Phase.optimisation, 2.0, 0.5,
+                  bout=1, trial=t, generation=1) for t in (1, 2)]
+    [path] = list_recordings(FORMAT_1)
+    assert Recording(path).config()["format_version"] == 1
+    assert "/joints" in Recording(path).schemas()
+    cut = tmp_path / "S1" / "recordings"
+    cut.mkdir(parents=True)
+    (cut / path.name).write_bytes(path.read_bytes()[:-200])  # a kill: no summary
+    assert not Recording(cut / path.name).complete
+    for source in (FORMAT_1, tmp_path / "S1"):
+        for step, seed, attempt in ((steps[0], 0, 1), (steps[1], 2, 2)):
+            trial = load_trial(source, step.id)
+            want = make_samples(seed, 2.0, stiffness_of(step))
+            assert trial.attempt == attempt and trial.complete and len(trial) == 200
+            for name in ("time_s", "angle", "reference", "tracking_error", "torque", "phase"):
+                assert np.array_equal(getattr(trial, name), getattr(want, name),
+                                      equal_nan=True), name
+            assert np.all(np.diff(trial.log_time_ns) == 10_000_000)
+            assert trial.recompute_cost().total == trial.cost["total"]
+        aborted = load_trial(source, steps[1].id, attempt=1)
+        assert aborted.status == "aborted" and aborted.reason == "test abort"
+        assert np.array_equal(aborted.angle, make_samples(1, 2.0, stiffness_of(steps[1])).angle)
+        assert [m.data["step"] for m in iter_costs(source)] == [s.id for s in steps]
+        [state] = [m.data for m in iter_optimizer_states(source)]
+        assert state["generation"] == 1
+
+
+LAYOUT = REPO / "docs" / "foxglove-layout.json"
+
+
+def _layout_topics(node: Any) -> set[str]:
+    """Every topic a Foxglove layout names (message paths start with ``/topic``)."""
+    found: set[str] = set()
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if key in ("value", "topic", "topicPath", "messagePath") and isinstance(value, str) \
+                    and value.startswith("/"):
+                found.add(value.split(".")[0].split("{")[0])
+            else:
+                found |= _layout_topics(value)
+    elif isinstance(node, list):
+        for item in node:
+            found |= _layout_topics(item)
+    return found
+
+
+def test_foxglove_layout_names_only_recorded_topics(folder: ParticipantFolder) -> None:
+    layout = json.loads(LAYOUT.read_text())
+    assert {"configById", "layout"} <= set(layout)
+    kinds = {key.split("!")[0] for key in layout["configById"]}
+    assert {"Plot", "StateTransitions"} & kinds or "Plot" in kinds
+    named = _layout_topics(layout["configById"])
+    assert {"/joint_samples", "/costs", "/optimizer"} <= named
+    full_session(folder)
+    [path] = list_recordings(folder)
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    recorded = {c.topic for c in summary.channels.values()}
+    counts = {summary.channels[c].topic: n
+              for c, n in summary.statistics.channel_message_counts.items()}
+    assert named <= recorded, named - recorded
+    assert all(counts.get(t, 0) > 0 for t in named), counts
+    fields = _layout_fields(layout["configById"])
+    sample = ros2_messages(path, ["/joint_samples"])[0][2]
+    for topic, field in fields:
+        if topic == "/joint_samples":
+            assert hasattr(sample, field), field
+
+
+def _layout_fields(node: Any) -> set[tuple[str, str]]:
+    """(topic, first field) of every message path of the layout."""
+    found: set[tuple[str, str]] = set()
+    if isinstance(node, dict):
+        for value in node.values():
+            found |= _layout_fields(value)
+    elif isinstance(node, list):
+        for item in node:
+            found |= _layout_fields(item)
+    elif isinstance(node, str) and node.startswith("/") and "." in node:
+        topic, _, rest = node.partition(".")
+        found.add((topic.split("{")[0], rest.split(".")[0].split("[")[0]))
+    return found
 
 
 @pytest.mark.parametrize("size", [0, 5, 8, 40])

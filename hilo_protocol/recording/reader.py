@@ -13,6 +13,7 @@ from __future__ import annotations
 import base64
 import json
 import re
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,7 @@ from hilo_protocol.config.schema import CostLegs
 from hilo_protocol.cost import CostWeights, Normalisation, TrialCost
 from hilo_protocol.drivers.base import LEGS, SampleBlock
 from hilo_protocol.engine.trial import score_trial
+from hilo_protocol.recording import joint_sample
 from hilo_protocol.recording.schemas import QUANTITIES, SAMPLE_COLUMNS, Topic, joint_columns
 from hilo_protocol.storage.folder import ParticipantFolder
 
@@ -50,7 +52,12 @@ class RecordedMessage:
 
 
 def decode(schema: dict[str, Any], data: bytes) -> dict[str, Any]:
-    """Decode a message from its JSON bytes and its schema alone."""
+    """Decode a message from its bytes and its schema alone (as :meth:`Recording.schemas`
+    gives it: a JSON schema, or ``{"encoding": "ros2msg", ...}`` for ``/joint_samples``)."""
+    if schema.get("encoding") == "ros2msg":
+        if schema.get("title") != joint_sample.SCHEMA_NAME:
+            raise ValueError(f"unknown ros2msg schema {schema.get('title')!r}")
+        return joint_sample.decode_message(data)
     message = json.loads(data)
     for name, prop in schema.get("properties", {}).items():
         dtype = prop.get("x-dtype")
@@ -81,11 +88,11 @@ class Recording:
     def schemas(self) -> dict[str, dict[str, Any]]:
         """Topic → JSON schema (from the summary, or from a linear read)."""
         if self._summary is not None:
-            return {c.topic: json.loads(self._summary.schemas[c.schema_id].data)
+            return {c.topic: _schema(self._summary.schemas[c.schema_id])
                     for c in self._summary.channels.values()}
         found: dict[str, dict[str, Any]] = {}
         for schema, channel, _ in self._linear(None, with_messages=False):
-            found.setdefault(channel.topic, json.loads(schema.data))
+            found.setdefault(channel.topic, _schema(schema))
         return found
 
     def messages(self, topics: Iterable[str] | None = None, *, start_ns: int | None = None,
@@ -95,7 +102,7 @@ class Recording:
         schemas: dict[int, dict[str, Any]] = {}
         for schema, channel, message in self._raw(wanted, start_ns, end_ns):
             if schema.id not in schemas:
-                schemas[schema.id] = json.loads(schema.data)
+                schemas[schema.id] = _schema(schema)
             yield RecordedMessage(channel.topic, message.log_time,
                                   decode(schemas[schema.id], message.data), self.path)
 
@@ -143,6 +150,13 @@ class Recording:
                             yield schemas[channel.schema_id], channel, record
             except Exception:  # any error past the last whole record is the torn tail
                 self.truncated = True
+
+
+def _schema(record: Schema) -> dict[str, Any]:
+    """A schema record as a dict: the JSON schema, or the ``ros2msg`` definition."""
+    if record.encoding == "ros2msg":
+        return {"title": record.name, "encoding": "ros2msg", "definition": record.data.decode()}
+    return json.loads(record.data)
 
 
 def _read_summary(path: Path) -> Summary | None:
@@ -361,14 +375,34 @@ def load_trial(source: ParticipantFolder | Path | str, step_id: str,
 def _assemble(info: _AttemptInfo, step_id: str, attempt: int) -> TrialSamples:
     recording = Recording(info.path)
     columns: dict[str, list[np.ndarray]] = {c: [] for c in SAMPLE_COLUMNS}
-    origins: list[np.ndarray] = []
-    for m in recording.messages([Topic.JOINTS], start_ns=info.start_ns, end_ns=info.end_ns):
-        d = m.data
+    log_times: list[np.ndarray] = []
+    # a /joint_samples message of this attempt ends with its attempt, the id's length and id
+    step = step_id.encode()
+    suffix = struct.pack("<II", attempt, len(step) + 1) + step + b"\0"
+    per_sample: list[bytes] = []
+    per_sample_ns: list[int] = []
+    schemas: dict[int, dict[str, Any]] = {}
+    for schema, channel, message in recording._raw({Topic.JOINTS, Topic.JOINT_SAMPLES},
+                                                   info.start_ns, info.end_ns):
+        if channel.topic == Topic.JOINT_SAMPLES:
+            if message.data.endswith(suffix):
+                per_sample.append(message.data)
+                per_sample_ns.append(message.log_time)
+            continue
+        if schema.id not in schemas:
+            schemas[schema.id] = _schema(schema)
+        d = decode(schemas[schema.id], message.data)  # a /joints block (format version 1)
         if d["step"] != step_id or d["attempt"] != attempt:
             continue
         for c in SAMPLE_COLUMNS:
             columns[c].append(np.asarray(d[c], dtype=float))
-        origins.append(np.full(int(d["n"]), int(d["t0_ns"]), dtype=np.int64))
+        log_times.append(int(d["t0_ns"]) + np.round(columns["time_s"][-1] * 1e9).astype(
+            np.int64))
+    if per_sample:
+        decoded = joint_sample.decode_messages(per_sample)
+        for c in SAMPLE_COLUMNS:
+            columns[c].append(decoded[c])
+        log_times.append(np.asarray(per_sample_ns, dtype=np.int64))
     col = {c: np.concatenate(v) if v else np.zeros(0) for c, v in columns.items()}
     n = col["time_s"].shape[0]
 
@@ -378,10 +412,10 @@ def _assemble(info: _AttemptInfo, step_id: str, attempt: int) -> TrialSamples:
     ended = info.ended if info.status == "completed" else {}
     stiffness = ended.get("stiffness") or info.started.get("stiffness")
     damping = ended.get("damping")
-    t0 = np.concatenate(origins) if origins else np.zeros(0, dtype=np.int64)
+    log_time_ns = np.concatenate(log_times) if log_times else np.zeros(0, dtype=np.int64)
     return TrialSamples(
         step=step_id, attempt=attempt, status=info.status, path=info.path,
-        time_s=col["time_s"], log_time_ns=t0 + np.round(col["time_s"] * 1e9).astype(np.int64),
+        time_s=col["time_s"], log_time_ns=log_time_ns,
         angle=joints("angle"), reference=joints("reference"),
         tracking_error=joints("tracking_error"), torque=joints("torque"), phase=col["phase"],
         stiffness=None if stiffness is None else np.asarray(stiffness, dtype=float),

@@ -1,19 +1,15 @@
-"""The topics of a recording and their JSON schemas (documented in ``docs/recordings.md``).
+"""The topics of a recording and their schemas (documented in ``docs/recordings.md``).
 
-Every message is JSON (MCAP message encoding ``json``) described by a JSON Schema (schema
-encoding ``jsonschema``), so Foxglove and any JSON library can decode a recording
-without this package. Joint samples come in blocks of about one second; each sample
-column is either
+Every topic but the joint samples is JSON (MCAP message encoding ``json``) described by
+a JSON Schema (schema encoding ``jsonschema``), so Foxglove and any JSON library can
+decode a recording without this package. The joint samples (``/joint_samples``, format
+version 2) are one message per sample in ROS 2 CDR with a ``ros2msg`` schema
+(:mod:`hilo_protocol.recording.joint_sample`).
 
-- ``base64`` (the default): the column's values as little-endian IEEE-754 float64 bytes,
-  base64-encoded — the JSON Schema convention for binary data that Foxglove also uses
-  (``"contentEncoding": "base64"``); bit-exact and ~10× cheaper to write than text, or
-- ``numbers``: a JSON array of numbers (shortest round-trip decimal, ``null`` for a
-  value that is not finite) — human-readable, plottable by index in Foxglove, but
-  costlier than the simulation itself to write.
-
-Each property of a sample column carries the keyword ``x-dtype: "<f8"`` so a reader
-knows how to turn the decoded bytes into numbers from the schema alone.
+Format version 1 (the release before) wrote the samples instead as ``/joints``, blocks
+of about one second whose columns were base64 strings of float64 (``x-dtype: "<f8"``)
+or JSON arrays of numbers; :func:`joints_schema` describes them, and the reader still
+reads them.
 """
 
 from __future__ import annotations
@@ -25,7 +21,7 @@ from typing import Any
 from hilo_protocol.drivers.base import JOINTS, LEGS
 
 #: Version of the recording layout (the ``hilo_protocol`` metadata record names it).
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 #: Schema dialect declared by every schema.
 DIALECT = "https://json-schema.org/draft/2020-12/schema"
@@ -38,13 +34,18 @@ class Topic(StrEnum):
     PLAN = "/plan"
     EVENTS = "/events"
     STEPS = "/steps"
-    JOINTS = "/joints"
+    JOINTS = "/joints"  # format version 1 only: 1-s blocks of samples
+    JOINT_SAMPLES = "/joint_samples"  # format version 2: a message per sample
     COSTS = "/costs"
     OPTIMIZER = "/optimizer"
 
 
+#: The topics a recording of this version has.
+RECORDED_TOPICS: tuple[Topic, ...] = tuple(t for t in Topic if t != Topic.JOINTS)
+
+
 class SampleEncoding(StrEnum):
-    """How the sample columns of ``/joints`` are written."""
+    """How the sample columns of ``/joints`` were written (format version 1)."""
 
     BASE64 = "base64"
     NUMBERS = "numbers"
@@ -64,7 +65,7 @@ def joint_columns(quantity: str) -> list[str]:
     return [f"{quantity}_{leg}_{joint}" for leg in LEGS for joint in JOINTS]
 
 
-#: Every sample column of ``/joints``, in order.
+#: Every sample column of ``/joints`` (format 1) and of :meth:`TrialSamples.to_dict`.
 SAMPLE_COLUMNS: tuple[str, ...] = (
     "time_s", "phase", *(c for q in QUANTITIES for c in joint_columns(q)))
 
@@ -124,7 +125,7 @@ _IDENTITY: dict[str, Any] = {
 
 
 def joints_schema(encoding: SampleEncoding) -> dict[str, Any]:
-    """The schema of ``/joints`` for ``encoding``."""
+    """The schema of ``/joints`` for ``encoding`` (format version 1)."""
     props: dict[str, Any] = {
         "step": _t("string", "id of the trial step, e.g. d1/bout2/trial3"),
         "attempt": _t("integer", "attempt of the step (1, then 2 after an abort, …)"),
@@ -147,7 +148,9 @@ CONFIG_SCHEMA = _obj("hilo.SessionConfig", "the resolved configuration at sessio
     "yaml": _t("string", "the resolved configuration, YAML text"),
     "config": _t(["object", "null"], "the same configuration as a JSON object"),
     "format_version": _t("integer", "version of this recording layout"),
-    "sample_encoding": _t("string", "encoding of /joints columns", enum=list(SampleEncoding)),
+    "sample_encoding": _t("string", "encoding of the joint samples: cdr (/joint_samples, "
+                          "format 2); base64 or numbers (/joints columns, format 1)",
+                          enum=["cdr", *SampleEncoding]),
 })
 
 _STEP = _obj("step", "one step of the plan", {
@@ -244,7 +247,10 @@ OPTIMIZER_SCHEMA = _obj("hilo.OptimizerState", "the optimiser after a generation
 
 def schema_for(topic: Topic, encoding: SampleEncoding = SampleEncoding.BASE64
                ) -> dict[str, Any]:
-    """The schema of ``topic``."""
+    """The JSON schema of ``topic`` (``/joints``: of format version 1, for ``encoding``;
+    ``/joint_samples`` has a ``ros2msg`` schema instead, see :mod:`.joint_sample`)."""
+    if topic == Topic.JOINT_SAMPLES:
+        raise ValueError(f"{topic} has a ros2msg schema, not a JSON schema")
     if topic == Topic.JOINTS:
         return joints_schema(encoding)
     return {Topic.CONFIG: CONFIG_SCHEMA, Topic.PLAN: PLAN_SCHEMA, Topic.EVENTS: EVENTS_SCHEMA,

@@ -1,9 +1,12 @@
 """The MCAP recorder: an engine observer that writes one file per session.
 
-Crash behaviour: samples are written in messages of at most ``message_span_s`` (1 s) of
-samples, and the MCAP chunk is ended and handed to the OS after every message and every
-event, so a ``kill -9`` loses at most the last second of samples and never a completed
-trial; the file is fsync'd when a trial or session ends. :meth:`Recorder.close` (also on
+Joint samples go to ``/joint_samples``, one message per sample (CDR, see
+:mod:`.joint_sample`), written a chunk at a time by :class:`.bulk.BulkWriter`.
+
+Crash behaviour: samples are written in chunks of at most ``message_span_s`` (1 s) of
+samples, and the MCAP chunk is ended and handed to the OS after every such chunk and
+every event, so a ``kill -9`` loses at most the last second of samples and never a
+completed trial; the file is fsync'd when a trial or session ends. :meth:`Recorder.close` (also on
 Ctrl-C) writes the summary and index. A file without them (a killed session) is still
 read by :mod:`hilo_protocol.recording.reader`, which falls back to a linear read.
 
@@ -16,15 +19,14 @@ The session timeline (``log_time`` of every message, ns since the Unix epoch) st
 the wall time the recorder opens and advances with the wall clock or with the protocol's
 own durations, whichever is later: in the lab it is wall time; in a simulation faster
 than real time it is the opening time plus simulated protocol time. A trial's samples
-are at its start (``t0_ns``) plus each sample's ``time_s``.
+are at its start (the log time of ``trial_started``) plus each sample's ``time_s``: the
+log time of a sample's message is its device time on that timeline.
 """
 
 from __future__ import annotations
 
-import binascii
 import contextlib
 import json
-import math
 import os
 import threading
 import time
@@ -35,17 +37,17 @@ from typing import Any
 
 import numpy as np
 from mcap.writer import LIBRARY_IDENTIFIER as MCAP_LIBRARY
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 from hilo_protocol import __version__
 from hilo_protocol.drivers.base import SampleBlock
 from hilo_protocol.engine.plan import DayPlan, Step
 from hilo_protocol.errors import StorageError, storage_errors
+from hilo_protocol.recording import joint_sample
+from hilo_protocol.recording.bulk import BulkWriter
 from hilo_protocol.recording.schemas import (
     FORMAT_VERSION,
-    QUANTITIES,
-    SAMPLE_COLUMNS,
-    SampleEncoding,
+    RECORDED_TOPICS,
     Topic,
     schema_bytes,
     schema_for,
@@ -55,7 +57,6 @@ from hilo_protocol.storage.crash import crashpoint
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
-_KEYS = [f',"{c}":"'.encode() for c in SAMPLE_COLUMNS]
 #: One encoder for every message (``json.dumps`` with options builds one per call).
 _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 #: Write buffer of the file: a whole message's chunk fits, so each flush is one write.
@@ -81,42 +82,6 @@ def _dumps(obj: Any) -> bytes:
     return _ENCODER.encode(obj).encode()
 
 
-def _column_numbers(values: np.ndarray) -> list[float | None]:
-    if np.isfinite(values).all():
-        return values.tolist()
-    return [x if math.isfinite(x) else None for x in values.tolist()]
-
-
-def sample_matrix(block: SampleBlock) -> np.ndarray:
-    """The block as an (18, N) float64 matrix, one row per column of ``SAMPLE_COLUMNS``."""
-    n = len(block)
-    rows = np.empty((len(SAMPLE_COLUMNS), n), dtype="<f8")
-    rows[0] = block.time_s
-    rows[1] = block.phase
-    for q, quantity in enumerate(QUANTITIES):
-        rows[2 + 4 * q: 6 + 4 * q] = np.asarray(getattr(block, quantity)).reshape(n, 4).T
-    return rows
-
-
-def encode_samples(block: SampleBlock, header: dict[str, Any],
-                   encoding: SampleEncoding) -> bytes:
-    """The JSON of one ``/joints`` message: ``header`` fields then the sample columns.
-
-    Base64 columns need no JSON escaping, so the message is assembled directly (the
-    JSON encoder would scan every character of them)."""
-    rows = sample_matrix(block)
-    head = {**header, "n": len(block), "encoding": str(encoding)}
-    if encoding == SampleEncoding.NUMBERS:
-        head.update({c: _column_numbers(rows[i]) for i, c in enumerate(SAMPLE_COLUMNS)})
-        return _dumps(head)
-    parts = [_dumps(head)[:-1]]
-    b2a = binascii.b2a_base64
-    for i, key in enumerate(_KEYS):
-        parts += (key, b2a(rows[i], newline=False), b'"')
-    parts.append(b"}")
-    return b"".join(parts)
-
-
 @dataclass
 class _Attempt:
     """The trial attempt being recorded."""
@@ -124,10 +89,10 @@ class _Attempt:
     step: str
     attempt: int
     origin_ns: int
+    stiffness: np.ndarray | None = None  # commanded at trial_started
     buffer: list[SampleBlock] = field(default_factory=list)
     buffered: int = 0
-    per_message: int = 0  # samples per message, known once the sample period is
-    blocks: int = 0
+    per_message: int = 0  # samples per chunk, known once the sample period is
     end_ns: int = 0
 
 
@@ -136,20 +101,18 @@ class Recorder:
 
     def __init__(self, path: Path, *, config_yaml: str, plan: DayPlan, participant: str,
                  study: str, day: int, history: Iterable[dict[str, Any]] = (),
-                 sample_encoding: SampleEncoding | str = SampleEncoding.BASE64,
                  compression: str = "lz4", message_span_s: float = 1.0,
                  fsync: bool = True, wall_ns: Callable[[], int] = time.time_ns) -> None:
         """Open a new file at ``path`` (or a free sibling name) and write the session's
         config and plan.
 
         ``history`` is the journal so far: it lets ``/optimizer`` name the population of a
-        generation asked in an earlier session. ``sample_encoding``, ``compression`` and
-        ``message_span_s`` (at most this much of samples per message and per chunk) are
+        generation asked in an earlier session. ``compression`` and ``message_span_s``
+        (at most this much of samples per chunk of ``/joint_samples``) are
         described in ``docs/recordings.md``; ``fsync=False`` skips the fsync at the end of
         each trial; ``wall_ns`` is the wall clock (ns since the epoch), for tests.
         Errors writing the file are raised as :class:`StorageError` (the session stops
         safely); a file that cannot even be started is removed again."""
-        self.encoding = SampleEncoding(sample_encoding)
         self.message_span_s = float(message_span_s)
         self._fsync = fsync
         self._wall_ns = wall_ns
@@ -183,26 +146,31 @@ class Recorder:
         """The file's header, the session's config and plan (the first messages)."""
         if self._fsync:
             fsync_dir(self.path.parent)  # the new file survives a power cut
-        self._writer = Writer(self._fh, chunk_size=64 * 1024 * 1024,
+        self._writer = BulkWriter(self._fh, chunk_size=64 * 1024 * 1024,
                               compression=_COMPRESSION[compression])
         self._writer.start(library=f"hilo-protocol/{__version__}; {MCAP_LIBRARY}")
         self._channels = self._register()
         self._writer.add_metadata("hilo_protocol", {
             "participant": participant, "study": study, "day": str(day),
-            "format_version": str(FORMAT_VERSION), "sample_encoding": str(self.encoding),
+            "format_version": str(FORMAT_VERSION), "sample_encoding": "cdr",
             "version": __version__})
         self._write(Topic.CONFIG, self.started_ns, {
             "participant": participant, "study": study, "day": int(day),
             "started_ns": self.started_ns, "yaml": config_yaml,
             "config": _yaml_to_object(config_yaml), "format_version": FORMAT_VERSION,
-            "sample_encoding": str(self.encoding)})
+            "sample_encoding": "cdr"})
         self._write(Topic.PLAN, self.started_ns, _plan_message(plan))
         self._sync()
 
     def _register(self) -> dict[Topic, int]:
         channels = {}
-        for topic in Topic:
-            schema = schema_for(topic, self.encoding)
+        for topic in RECORDED_TOPICS:
+            if topic == Topic.JOINT_SAMPLES:
+                sid = self._writer.register_schema(joint_sample.SCHEMA_NAME, "ros2msg",
+                                                   joint_sample.DEFINITION.encode())
+                channels[topic] = self._writer.register_channel(str(topic), "cdr", sid)
+                continue
+            schema = schema_for(topic)
             sid = self._writer.register_schema(schema["title"], "jsonschema",
                                                schema_bytes(schema))
             channels[topic] = self._writer.register_channel(str(topic), "json", sid)
@@ -228,8 +196,10 @@ class Recorder:
             self._cursor = max(self._cursor, self._break_end_ns)
         t = self._now()
         if name == "trial_started":
+            stiffness = event.get("stiffness")
             self._attempt = _Attempt(str(event["step"]), int(event.get("attempt", 1)), t,
-                                     end_ns=t)
+                                     end_ns=t, stiffness=None if stiffness is None else
+                                     np.asarray(stiffness, dtype=float))
         elif name == "break_started":
             self._break_end_ns = t + int(float(event.get("duration_s", 0.0)) * 1e9)
         self._write(Topic.EVENTS, t, event)
@@ -240,7 +210,7 @@ class Recorder:
             self._sync()
 
     def on_samples(self, step: Step, block: SampleBlock) -> None:
-        """Buffer ``block`` and write every whole message (≤ ``message_span_s``) of it."""
+        """Buffer ``block`` and write every whole chunk (≤ ``message_span_s``) of it."""
         if len(block) == 0:
             return
         with self._lock, critical_section():
@@ -313,7 +283,7 @@ class Recorder:
         return max(1, round(self.message_span_s / period))
 
     def _write_samples(self, a: _Attempt, count: int) -> None:
-        """Write the first ``count`` buffered samples of ``a`` as one message."""
+        """Write the first ``count`` buffered samples of ``a`` as one chunk, a message each."""
         joined = a.buffer[0] if len(a.buffer) == 1 else SampleBlock.concatenate(a.buffer)
         if len(joined) == count:
             block, a.buffer = joined, []
@@ -322,12 +292,9 @@ class Recorder:
             a.buffer = [rest]
         a.buffered = sum(len(b) for b in a.buffer)
         times = block.time_s
-        log_time = a.origin_ns + round(float(times[0]) * 1e9)
-        header = {"step": a.step, "attempt": a.attempt, "block": a.blocks, "t0_ns": a.origin_ns}
-        data = encode_samples(block, header, self.encoding)
-        self._writer.add_message(self._channels[Topic.JOINTS], log_time, data, log_time)
-        self._writer.flush()
-        a.blocks += 1
+        log_times = a.origin_ns + np.round(np.asarray(times) * 1e9).astype(np.int64)
+        payloads = joint_sample.encode_block(block, a.step, a.attempt, a.stiffness)
+        self._writer.add_messages(self._channels[Topic.JOINT_SAMPLES], log_times, payloads)
         period = float(times[-1] - times[0]) / (len(times) - 1) if len(times) > 1 else 0.0
         a.end_ns = max(a.end_ns, a.origin_ns + round((float(times[-1]) + period) * 1e9))
         self._cursor = max(self._cursor, a.end_ns)
