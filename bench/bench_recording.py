@@ -5,7 +5,12 @@ about 950 000 samples at 100 Hz) through the simulator — the ``sim`` device dr
 is installed, else :class:`hilo_protocol.sim.trial.TrialSimulation` in 1-s blocks — once
 without recording and once with a :class:`Recorder` observing every block and event, in
 the same process, and prints the ratio. It then writes the captured blocks again with
-each sample encoding and compression, to show what each costs per sample.
+each compression and chunk span, and finally with each way of writing the samples that
+was considered for ``/joint_samples`` (a message per sample, docs/recordings.md "Speed"):
+the format-1 baseline (base64 blocks of 1 s, the release before's encoder copied here),
+CDR laid out by numpy (the recorder's), CDR or JSON through the mcap library's
+``Writer.add_message``, and CDR or JSON through the Foxglove SDK's MCAP writer
+(``foxglove-sdk``, measured only if it is installed).
 
     python bench/bench_recording.py            # the whole two-day protocol
     python bench/bench_recording.py --quick    # 20 trials of 60 s
@@ -14,6 +19,8 @@ each sample encoding and compression, to show what each costs per sample.
 from __future__ import annotations
 
 import argparse
+import binascii
+import json
 import tempfile
 import time
 from collections.abc import Callable, Iterator
@@ -26,7 +33,8 @@ from hilo_protocol.config.schema import ProtocolConfig
 from hilo_protocol.controller import ControllerSettings
 from hilo_protocol.drivers.base import DeviceContext, DeviceLimits, SampleBlock, TrialCommand
 from hilo_protocol.engine.plan import DayPlan, Step, compile_day
-from hilo_protocol.recording import Recorder
+from hilo_protocol.recording import Recorder, joint_sample
+from hilo_protocol.recording.bulk import BulkWriter
 from hilo_protocol.reference_path import ReferencePath, path_from_fourier
 
 NORMATIVE = {  # conf/path/normative.yaml
@@ -155,6 +163,181 @@ def replay(plan: DayPlan, captured: list[tuple[Step, list[SampleBlock]]], folder
     return time.perf_counter() - t0, recorder.path.stat().st_size
 
 
+# -- ways of writing the samples (the choice of /joint_samples) ------------------------------
+Blocks = list[tuple[Step, list[SampleBlock]]]
+_COLUMNS = [f',"{c}":"'.encode() for c in (
+    "time_s", "phase", *(f"{q}_{leg}_{j}" for q in ("angle", "reference", "tracking_error",
+                                                    "torque")
+                         for leg in ("left", "right") for j in ("hip", "knee")))]
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
+def _format1_message(block: SampleBlock, header: dict) -> bytes:
+    """A ``/joints`` block of format 1, base64 columns (the release before's encoder)."""
+    n = len(block)
+    rows = np.empty((18, n), dtype="<f8")
+    rows[0], rows[1] = block.time_s, block.phase
+    for q, quantity in enumerate(("angle", "reference", "tracking_error", "torque")):
+        rows[2 + 4 * q: 6 + 4 * q] = np.asarray(getattr(block, quantity)).reshape(n, 4).T
+    parts = [_ENCODER.encode({**header, "n": n, "encoding": "base64"}).encode()[:-1]]
+    for i, key in enumerate(_COLUMNS):
+        parts += (key, binascii.b2a_base64(rows[i], newline=False), b'"')
+    parts.append(b"}")
+    return b"".join(parts)
+
+
+def _sample_rows(block: SampleBlock, k: np.ndarray) -> list[list[float]]:
+    n = len(block)
+    return np.concatenate([block.time_s[:, None], block.phase[:, None],
+                           *(np.asarray(getattr(block, q)).reshape(n, 4) for q in (
+                               "angle", "reference", "tracking_error", "torque")),
+                           np.tile(k.reshape(1, 4), (n, 1))], axis=1).tolist()
+
+
+def _json_sample(row: list[float], step: str) -> bytes:
+    d = {f: (v if v == v else None) for f, v in zip(joint_sample.FLOAT_FIELDS, row,
+                                                     strict=True)}
+    return _ENCODER.encode({**d, "attempt": 1, "step": step}).encode()
+
+
+def _mcap(path: Path, schema: tuple[str, str, bytes], encoding: str, write: Callable) -> None:
+    from mcap.writer import CompressionType
+
+    with open(path, "wb") as fh:
+        writer = BulkWriter(fh, compression=CompressionType.LZ4, chunk_size=64 << 20)
+        writer.start()
+        channel = writer.register_channel("/s", encoding, writer.register_schema(*schema))
+        write(writer, channel)
+        writer.finish()
+
+
+def strategy_format1(path: Path, captured: Blocks) -> None:
+    def write(writer: BulkWriter, channel: int) -> None:
+        for step, blocks in captured:
+            for i, b in enumerate(blocks):
+                t = int(b.time_s[0] * 1e9)
+                writer.add_message(channel, t, _format1_message(
+                    b, {"step": step.id, "attempt": 1, "block": i, "t0_ns": 0}), t)
+                writer.flush()
+    _mcap(path, ("hilo.JointSamples", "jsonschema", b"{}"), "json", write)
+
+
+_CDR = (joint_sample.SCHEMA_NAME, "ros2msg", joint_sample.DEFINITION.encode())
+
+
+def strategy_cdr_numpy(path: Path, captured: Blocks) -> None:
+    def write(writer: BulkWriter, channel: int) -> None:
+        k = np.full((2, 2), 50.0)
+        for step, blocks in captured:
+            for b in blocks:
+                writer.add_messages(channel, np.round(b.time_s * 1e9).astype(np.int64),
+                                    joint_sample.encode_block(b, step.id, 1, k))
+    _mcap(path, _CDR, "cdr", write)
+
+
+def strategy_cdr_mcap(path: Path, captured: Blocks) -> None:
+    def write(writer: BulkWriter, channel: int) -> None:
+        k = np.full((2, 2), 50.0)
+        for step, blocks in captured:
+            for b in blocks:
+                rows = joint_sample.encode_block(b, step.id, 1, k)
+                for t, row in zip((b.time_s * 1e9).astype(np.int64).tolist(), rows,
+                                  strict=True):
+                    writer.add_message(channel, t, row.tobytes(), t)
+                writer.flush()
+    _mcap(path, _CDR, "cdr", write)
+
+
+def strategy_json_mcap(path: Path, captured: Blocks) -> None:
+    def write(writer: BulkWriter, channel: int) -> None:
+        k = np.full((2, 2), 50.0)
+        for step, blocks in captured:
+            for b in blocks:
+                for row in _sample_rows(b, k):
+                    t = int(row[0] * 1e9)
+                    writer.add_message(channel, t, _json_sample(row, step.id), t)
+                writer.flush()
+    _mcap(path, ("hilo.JointSample", "jsonschema", b"{}"), "json", write)
+
+
+def _sdk(path: Path, schema: tuple[str, str, bytes], encoding: str, write: Callable) -> None:
+    import foxglove
+
+    context = foxglove.Context()
+    writer = foxglove.open_mcap(str(path), allow_overwrite=True, context=context)
+    channel = foxglove.Channel("/s", message_encoding=encoding, context=context,
+                               schema=foxglove.Schema(name=schema[0], encoding=schema[1],
+                                                      data=schema[2]))
+    write(channel)
+    writer.close()
+
+
+def strategy_cdr_sdk(path: Path, captured: Blocks) -> None:
+    def write(channel: object) -> None:
+        k = np.full((2, 2), 50.0)
+        for step, blocks in captured:
+            for b in blocks:
+                rows = joint_sample.encode_block(b, step.id, 1, k)
+                for t, row in zip((b.time_s * 1e9).astype(np.int64).tolist(), rows,
+                                  strict=True):
+                    channel.log(row.tobytes(), log_time=t)  # type: ignore[attr-defined]
+    _sdk(path, _CDR, "cdr", write)
+
+
+def strategy_json_sdk(path: Path, captured: Blocks) -> None:
+    def write(channel: object) -> None:
+        k = np.full((2, 2), 50.0)
+        for step, blocks in captured:
+            for b in blocks:
+                for row in _sample_rows(b, k):
+                    channel.log(_json_sample(row, step.id),  # type: ignore[attr-defined]
+                                log_time=int(row[0] * 1e9))
+    _sdk(path, ("hilo.JointSample", "jsonschema", b"{}"), "json", write)
+
+
+STRATEGIES: list[tuple[str, Callable[[Path, Blocks], None]]] = [
+    ("format 1: base64 blocks of 1 s (baseline)", strategy_format1),
+    ("CDR a message per sample, numpy chunks (ours)", strategy_cdr_numpy),
+    ("CDR a message per sample, mcap add_message", strategy_cdr_mcap),
+    ("JSON a message per sample, mcap add_message", strategy_json_mcap),
+    ("CDR a message per sample, foxglove-sdk", strategy_cdr_sdk),
+    ("JSON a message per sample, foxglove-sdk", strategy_json_sdk),
+]
+
+
+def compare_strategies(captured: Blocks, folder: Path, sim_us: float, repeat: int) -> None:
+    """Print what each way of writing the samples costs, best of ``repeat`` (alternated)."""
+    try:
+        import foxglove  # noqa: F401
+    except ImportError:
+        chosen = [s for s in STRATEGIES if "sdk" not in s[0]]
+        print("(foxglove-sdk is not installed: its two rows are left out)")
+    else:
+        chosen = STRATEGIES
+    m = sum(len(b) for _, bl in captured for b in bl)
+    best: dict[str, float] = {}
+    sizes: dict[str, int] = {}
+    for r in range(repeat):
+        for name, write in chosen:
+            if r and "JSON" in name:
+                continue  # tens of µs a sample: once is enough
+            path = folder / f"strategy{len(best)}-{r}.mcap"
+            start = time.perf_counter()
+            write(path, captured)
+            seconds = time.perf_counter() - start
+            best[name] = min(best.get(name, seconds), seconds)
+            sizes[name] = path.stat().st_size
+            path.unlink()
+    base = best[STRATEGIES[0][0]]
+    print(f"\nwriting the samples of {len(captured)} trials ({m} samples), lz4, best of "
+          f"{repeat} alternated (JSON once):")
+    print(f"{'':<48} {'µs/sample':>9} {'to format 1':>11} {'to sim':>7} {'bytes/sample':>12}")
+    for name, _ in chosen:
+        us = best[name] / m * 1e6
+        print(f"{name:<48} {us:9.2f} {best[name] / base:11.2f} {us / sim_us:7.2f} "
+              f"{sizes[name] / m:12.1f}")
+
+
 def main() -> None:
     """Run the benchmark and print its figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -185,22 +368,20 @@ def main() -> None:
                   f"recording {(rec_s - sim_s) / n * 1e6:.2f} µs/sample; "
                   f"overhead ratio {rec_s / sim_s:.3f}")
         sim_s = min(t[0] for t in without)
-        print("\nrecording alone (the same blocks replayed), by encoding and compression:")
-        print(f"{'encoding':<9} {'compression':<11} {'µs/sample':>9} {'ratio to sim':>12} "
-              f"{'bytes/sample':>12}")
-        for encoding in ("base64", "numbers"):
-            for compression in ("zstd", "lz4", "none"):
-                sub = folder / f"{encoding}-{compression}"
-                seconds, size = replay(plan, captured, sub, sample_encoding=encoding,
-                                       compression=compression)
-                print(f"{encoding:<9} {compression:<11} {seconds / n * 1e6:9.2f} "
-                      f"{seconds / sim_s:12.3f} {size / n:12.1f}")
+        print("\nrecording alone (the same blocks replayed), by compression:")
+        print(f"{'compression':<11} {'µs/sample':>9} {'ratio to sim':>12} {'bytes/sample':>12}")
+        for compression in ("zstd", "lz4", "none"):
+            seconds, size = replay(plan, captured, folder / compression,
+                                   compression=compression)
+            print(f"{compression:<11} {seconds / n * 1e6:9.2f} {seconds / sim_s:12.3f} "
+                  f"{size / n:12.1f}")
         some = captured[:8]
         m = sum(len(b) for _, bl in some for b in bl)
-        print(f"\nmessage granularity (base64, lz4; first {len(some)} trials, {m} samples):")
+        print(f"\nchunk span (lz4; first {len(some)} trials, {m} samples):")
         for span in (0.01, 0.1, 1.0):
             seconds, _ = replay(plan, some, folder / f"span{span}", message_span_s=span)
-            print(f"  {span:5.2f} s of samples per message: {seconds / m * 1e6:6.2f} µs/sample")
+            print(f"  {span:5.2f} s of samples per chunk: {seconds / m * 1e6:6.2f} µs/sample")
+        compare_strategies(some, folder, sim_s / n * 1e6, args.repeat)
 
 
 if __name__ == "__main__":

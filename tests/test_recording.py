@@ -604,8 +604,7 @@ def _layout_topics(node: Any) -> set[str]:
 def test_foxglove_layout_names_only_recorded_topics(folder: ParticipantFolder) -> None:
     layout = json.loads(LAYOUT.read_text())
     assert {"configById", "layout"} <= set(layout)
-    kinds = {key.split("!")[0] for key in layout["configById"]}
-    assert {"Plot", "StateTransitions"} & kinds or "Plot" in kinds
+    assert "Plot" in {key.split("!")[0] for key in layout["configById"]}
     named = _layout_topics(layout["configById"])
     assert {"/joint_samples", "/costs", "/optimizer"} <= named
     full_session(folder)
@@ -618,11 +617,18 @@ def test_foxglove_layout_names_only_recorded_topics(folder: ParticipantFolder) -
               for c, n in summary.statistics.channel_message_counts.items()}
     assert named <= recorded, named - recorded
     assert all(counts.get(t, 0) > 0 for t in named), counts
-    fields = _layout_fields(layout["configById"])
-    sample = ros2_messages(path, ["/joint_samples"])[0][2]
-    for topic, field in fields:
-        if topic == "/joint_samples":
-            assert hasattr(sample, field), field
+    first: dict[str, Any] = {}
+    for topic, _, m in ros2_messages(path, sorted(named)):
+        first.setdefault(topic, m)
+    for topic, name in _layout_fields(layout["configById"]):
+        m = first[topic]
+        assert hasattr(m, name) if topic == "/joint_samples" else name in m, (topic, name)
+
+    def panels(node: Any) -> set[str]:
+        return {node} if isinstance(node, str) else panels(node["first"]) | panels(
+            node["second"])
+
+    assert panels(layout["layout"]) == set(layout["configById"])  # each panel placed once
 
 
 def _layout_fields(node: Any) -> set[tuple[str, str]]:
@@ -649,3 +655,37 @@ def test_a_file_killed_at_birth_reads_as_empty(folder: ParticipantFolder, size: 
     assert list(iter_events(folder)) == []
     with pytest.raises(RecordingNotFound):
         load_trial(folder, STEPS[0].id)
+
+
+def test_format_1_converts_to_samples_foxglove_plots(tmp_path: Path) -> None:
+    """``python -m hilo_protocol.recording.convert``: a format-1 recording rewritten with
+    a message per sample; the original untouched, the samples bit for bit."""
+    source = tmp_path / "S1"
+    (source / "recordings").mkdir(parents=True)
+    [original] = list_recordings(FORMAT_1)
+    copy = source / "recordings" / original.name
+    copy.write_bytes(original.read_bytes())
+    done = subprocess.run([sys.executable, "-m", "hilo_protocol.recording.convert",
+                           str(source)], capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    assert "600 samples" in done.stdout  # two completed attempts and an aborted one
+    assert copy.read_bytes() == original.read_bytes()
+    [converted] = list_recordings(source / "foxglove")
+    assert Recording(converted).complete
+    assert Recording(converted).config()["format_version"] == 2
+    decoded = ros2_messages(converted, ["/joint_samples"])
+    assert len(decoded) == 600 and all(type(m.angle_left_hip) is float for _, _, m in decoded)
+    for step_id in ("d1/bout1/trial1", "d1/bout1/trial2"):
+        old, new = load_trial(FORMAT_1, step_id), load_trial(source / "foxglove", step_id)
+        assert new.complete and np.array_equal(new.log_time_ns, old.log_time_ns)
+        for name in ("time_s", "angle", "reference", "tracking_error", "torque", "phase"):
+            assert np.array_equal(getattr(new, name), getattr(old, name), equal_nan=True)
+        assert new.recompute_cost().total == old.cost["total"]
+    again = subprocess.run([sys.executable, "-m", "hilo_protocol.recording.convert",
+                            str(source / "foxglove")], capture_output=True, text=True,
+                           check=False)
+    assert again.returncode == 0 and "nothing to convert" in again.stdout
+    empty = subprocess.run([sys.executable, "-m", "hilo_protocol.recording.convert",
+                            str(tmp_path / "nowhere")], capture_output=True, text=True,
+                           check=False)
+    assert empty.returncode == 2 and empty.stderr.count("\n") == 1
