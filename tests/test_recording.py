@@ -6,6 +6,7 @@ import base64
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -689,3 +690,27 @@ def test_format_1_converts_to_samples_foxglove_plots(tmp_path: Path) -> None:
                             str(tmp_path / "nowhere")], capture_output=True, text=True,
                            check=False)
     assert empty.returncode == 2 and empty.stderr.count("\n") == 1
+
+
+TS = REPO / "tests" / "ts"
+
+
+@pytest.mark.skipif(shutil.which("node") is None or not (TS / "node_modules").is_dir(),
+                    reason="needs node and `npm ci --prefix tests/ts` (.ci/run does it)")
+def test_typescript_mcap_reader_gets_numbers(folder: ParticipantFolder) -> None:
+    """The TypeScript MCAP reader Foxglove uses, with Foxglove's CDR reader: every field
+    of ``/joint_samples`` a number (``step`` a string), one message per sample."""
+    samples = full_session(folder)
+    [path] = list_recordings(folder)
+    done = subprocess.run(["node", str(TS / "read_recording.mjs"), str(path)],
+                          capture_output=True, text=True, check=False, timeout=120)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    assert out["topics"]["/joint_samples"] == sum(len(b) for b in samples.values())
+    assert out["samplesPerStep"] == {step: len(b) for step, b in samples.items()}
+    from hilo_protocol.recording.joint_sample import FLOAT_FIELDS
+
+    assert out["fieldTypes"] == {**{f: ["number"] for f in FLOAT_FIELDS},
+                                 "attempt": ["number"], "step": ["string"]}
+    first = out["firstSample"]
+    assert first["angle_left_hip"] == samples[STEPS[0].id].angle[0, 0, 0]
