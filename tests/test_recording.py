@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from hilo_protocol.config.schema import CostLegs, Phase
@@ -501,6 +503,25 @@ def test_sigkill_mid_trial_keeps_completed_trials(tmp_path: Path, kill_after: in
     assert cut.status == "incomplete" and not cut.complete
     have = cut.time_s[-1] if len(cut) else -0.01
     assert have >= last - 1.0  # at most the last second of samples is lost
+    # a streaming MCAP reader (what Foxglove uses for a file without summary) sees the
+    # same samples, each its own message, and stops cleanly at the torn tail
+    assert _streamed_samples(path) == 2 * 2000 + len(cut)
+
+
+def _streamed_samples(path: Path) -> int:
+    """``/joint_samples`` messages a linear mcap read finds before the first bad record."""
+    channels, count = {}, 0
+    with open(path, "rb") as fh:
+        try:
+            for record in StreamReader(fh, validate_crcs=True).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message) and channels[record.channel_id] == \
+                        "/joint_samples":
+                    count += 1
+        except Exception:  # the torn tail of a killed file
+            pass
+    return count
 
 
 def test_kill_at_a_crash_point_right_after_a_chunk(tmp_path: Path) -> None:
@@ -714,3 +735,29 @@ def test_typescript_mcap_reader_gets_numbers(folder: ParticipantFolder) -> None:
                                  "attempt": ["number"], "step": ["string"]}
     first = out["firstSample"]
     assert first["angle_left_hip"] == samples[STEPS[0].id].angle[0, 0, 0]
+
+
+@pytest.mark.parametrize("compression", ["lz4", "zstd", "none"])
+def test_sample_chunks_are_valid_mcap_in_every_compression(folder: ParticipantFolder,
+                                                           compression: str) -> None:
+    """The numpy-built chunks: CRCs, message indexes and statistics as mcap's own."""
+    samples = full_session(folder, compression=compression)
+    [path] = list_recordings(folder)
+    total = sum(len(b) for b in samples.values())
+    assert _streamed_samples(path) == total  # every chunk's CRC checked
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == sum(
+            summary.statistics.channel_message_counts.values())
+        ids = {c.topic: c.id for c in summary.channels.values()}
+        # every /joint_samples message is reachable through the chunk and message indexes
+        times = [m.log_time for _, _, m in reader.iter_messages(["/joint_samples"],
+                                                                log_time_order=True)]
+    assert len(times) == total and times == sorted(times)
+    assert summary.statistics.channel_message_counts[ids["/joint_samples"]] == total
+    assert summary.statistics.message_start_time <= times[0]
+    assert summary.statistics.message_end_time >= times[-1]
+    assert {c.compression for c in summary.chunk_indexes} == {
+        "" if compression == "none" else compression}
