@@ -694,6 +694,7 @@ def test_format_1_converts_to_samples_foxglove_plots(tmp_path: Path) -> None:
     assert copy.read_bytes() == original.read_bytes()
     [converted] = list_recordings(source / "foxglove")
     assert Recording(converted).complete
+    assert _streamed_samples(converted) == 600  # a streaming reader meets every channel first
     assert Recording(converted).config()["format_version"] == 2
     decoded = ros2_messages(converted, ["/joint_samples"])
     assert len(decoded) == 600 and all(type(m.angle_left_hip) is float for _, _, m in decoded)
@@ -761,3 +762,26 @@ def test_sample_chunks_are_valid_mcap_in_every_compression(folder: ParticipantFo
     assert summary.statistics.message_end_time >= times[-1]
     assert {c.compression for c in summary.chunk_indexes} == {
         "" if compression == "none" else compression}
+
+
+def test_a_channel_registered_late_comes_before_its_samples(tmp_path: Path) -> None:
+    """A channel registered after the last message still precedes its first chunk."""
+    from mcap.writer import CompressionType
+
+    from hilo_protocol.recording import joint_sample
+    from hilo_protocol.recording.bulk import BulkWriter
+
+    path = tmp_path / "late.mcap"
+    block = make_samples(1, 1.0, np.ones((2, 2)))
+    with open(path, "wb") as fh:
+        writer = BulkWriter(fh, compression=CompressionType.LZ4)
+        writer.start()
+        sid = writer.register_schema(joint_sample.SCHEMA_NAME, "ros2msg",
+                                     joint_sample.DEFINITION.encode())
+        channel = writer.register_channel("/joint_samples", "cdr", sid)
+        writer.add_messages(channel, np.arange(len(block)) * 10_000_000,
+                            joint_sample.encode_block(block, "s", 1, None))
+        fh.flush()
+        assert _streamed_samples(path) == len(block)  # before finish: no summary yet
+        writer.finish()
+    assert _streamed_samples(path) == len(block)

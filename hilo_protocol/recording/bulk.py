@@ -103,6 +103,12 @@ class BulkWriter(Writer):
             _U64.pack(len(compressed)), compressed))
 
         self.flush()  # the library's chunk in progress and its buffer go first
+        builder = self._Writer__chunk_builder  # type: ignore[attr-defined]
+        if builder is not None and builder.num_messages == 0 and builder.count:
+            # schemas and channels registered since the last message: the library keeps
+            # them for its next chunk, but a streaming reader needs them before this one
+            self._bulk_data(builder.end())
+            builder.reset()
         chunk_offset = self._bulk_stream.tell()
         self._bulk_data(chunk + message_index)
         self._Writer__chunk_indices.append(ChunkIndex(  # type: ignore[attr-defined]

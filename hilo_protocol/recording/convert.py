@@ -40,6 +40,9 @@ def convert_file(source: Path, target: Path) -> int:
         writer = BulkWriter(fh, compression=CompressionType.LZ4, chunk_size=1024 * 1024)
         writer.start(library=f"hilo-protocol/{__version__} convert")
         channels: dict[str, int] = {}
+        # every channel before the first message: a streaming reader must meet the
+        # /joint_samples channel before the first chunk of samples
+        _joint_samples_channel(writer, channels)
         stiffness = {(str(m.data["step"]), int(m.data["attempt"] or 0)): m.data["stiffness"]
                      for m in recording.messages([Topic.STEPS])
                      if m.data["kind"] == "trial" and m.data["status"] == "started"}
@@ -75,11 +78,6 @@ def convert_file(source: Path, target: Path) -> int:
 def _write_block(writer: BulkWriter, channels: dict[str, int], block: dict[str, Any],
                  stiffness: Any) -> int:
     """One ``/joints`` block as ``/joint_samples`` messages; how many."""
-    if Topic.JOINT_SAMPLES not in channels:
-        sid = writer.register_schema(joint_sample.SCHEMA_NAME, "ros2msg",
-                                     joint_sample.DEFINITION.encode())
-        channels[Topic.JOINT_SAMPLES] = writer.register_channel(
-            str(Topic.JOINT_SAMPLES), "cdr", sid)
     n = int(block["n"])
     if n == 0:
         return 0
@@ -97,6 +95,13 @@ def _write_block(writer: BulkWriter, channels: dict[str, int], block: dict[str, 
     log_times = int(block["t0_ns"]) + np.round(time_s * 1e9).astype(np.int64)
     writer.add_messages(channels[Topic.JOINT_SAMPLES], log_times, payloads)
     return n
+
+
+def _joint_samples_channel(writer: BulkWriter, channels: dict[str, int]) -> None:
+    sid = writer.register_schema(joint_sample.SCHEMA_NAME, "ros2msg",
+                                 joint_sample.DEFINITION.encode())
+    channels[Topic.JOINT_SAMPLES] = writer.register_channel(str(Topic.JOINT_SAMPLES), "cdr",
+                                                            sid)
 
 
 def _format(path: Path) -> int | None:
