@@ -11,6 +11,7 @@ with ``x-dtype`` becomes a numpy array (from base64 bytes or from a list of numb
 from __future__ import annotations
 
 import base64
+import itertools
 import json
 import re
 import struct
@@ -21,8 +22,8 @@ from typing import Any
 
 import numpy as np
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Message, MessageIndex, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.summary import Summary
 
 from hilo_protocol.config.schema import CostLegs
@@ -113,7 +114,7 @@ class Recording:
     def _raw(self, topics: set[str] | None, start_ns: int | None, end_ns: int | None
              ) -> Iterator[tuple[Schema, Channel, Message]]:
         if self._summary is None:
-            for schema, channel, message in self._linear(topics):
+            for schema, channel, message in self._linear(topics, True, start_ns, end_ns):
                 if start_ns is not None and message.log_time < start_ns:
                     continue
                 if end_ns is not None and message.log_time > end_ns:
@@ -129,27 +130,87 @@ class Recording:
                 assert schema is not None
                 yield schema, channel, message
 
-    def _linear(self, topics: set[str] | None, with_messages: bool = True
+    def _linear(self, topics: set[str] | None, with_messages: bool = True,
+                start_ns: int | None = None, end_ns: int | None = None
                 ) -> Iterator[tuple[Schema, Channel, Message | None]]:
-        """Every record in file order, stopping quietly at a torn or missing tail."""
+        """Every record in file order, stopping quietly at a torn or missing tail.
+
+        A chunk that holds nothing but messages of one channel (the chunks of
+        ``/joint_samples``: its message index proves it) is not even decompressed when
+        that channel or its time span is not asked for."""
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
         self.truncated = False
+        chunk: Chunk | None = None
+        indexes: list[MessageIndex] = []
+
+        def wanted(chunk: Chunk, indexes: list[MessageIndex]) -> bool:
+            if not _messages_only(chunk, indexes):
+                return True
+            channel = channels.get(indexes[0].channel_id)
+            if channel is None:
+                return True
+            if not with_messages or (topics is not None and channel.topic not in topics):
+                return False
+            return not ((start_ns is not None and chunk.message_end_time < start_ns) or
+                        (end_ns is not None and chunk.message_start_time > end_ns))
+
+        def records(record: Any) -> Iterator[tuple[Schema, Channel, Message | None]]:
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+                if not with_messages and record.schema_id in schemas:
+                    yield schemas[record.schema_id], record, None
+            elif isinstance(record, Message) and with_messages:
+                channel = channels[record.channel_id]
+                if topics is None or channel.topic in topics:
+                    yield schemas[channel.schema_id], channel, record
+
+        def unpack(chunk: Chunk, indexes: list[MessageIndex]
+                   ) -> Iterator[tuple[Schema, Channel, Message | None]]:
+            if wanted(chunk, indexes):
+                for inner in breakup_chunk(chunk, validate_crc=True):
+                    yield from records(inner)
+
         with open(self.path, "rb") as fh:
             try:
-                for record in StreamReader(fh, validate_crcs=True).records:
-                    if isinstance(record, Schema):
-                        schemas[record.id] = record
-                    elif isinstance(record, Channel):
-                        channels[record.id] = record
-                        if not with_messages and record.schema_id in schemas:
-                            yield schemas[record.schema_id], record, None
-                    elif isinstance(record, Message) and with_messages:
-                        channel = channels[record.channel_id]
-                        if topics is None or channel.topic in topics:
-                            yield schemas[channel.schema_id], channel, record
+                for record in StreamReader(fh, emit_chunks=True, validate_crcs=True).records:
+                    if isinstance(record, MessageIndex) and chunk is not None:
+                        indexes.append(record)
+                        continue
+                    if chunk is not None:
+                        done, chunk = chunk, None  # not retried below if it fails
+                        yield from unpack(done, indexes)
+                        indexes = []
+                    if isinstance(record, Chunk):
+                        chunk = record
+                    else:
+                        yield from records(record)
+                if chunk is not None:
+                    done, chunk = chunk, None
+                    yield from unpack(done, indexes)
             except Exception:  # any error past the last whole record is the torn tail
                 self.truncated = True
+                if chunk is not None:  # whole, but its message index was cut off
+                    try:
+                        inner = breakup_chunk(chunk, validate_crc=True)
+                    except Exception:
+                        inner = []
+                    for one in inner:
+                        yield from records(one)
+
+
+def _messages_only(chunk: Chunk, indexes: list[MessageIndex]) -> bool:
+    """True if the chunk holds nothing but equal-sized messages of one channel: its one
+    message index has records evenly spaced from offset 0 that fill the chunk."""
+    if len(indexes) != 1 or len(indexes[0].records) < 2:
+        return False
+    offsets = [offset for _, offset in indexes[0].records]
+    stride = offsets[1] - offsets[0]
+    n = len(offsets)
+    return (offsets[0] == 0 and stride > 0 and n * stride == chunk.uncompressed_size
+            and all(b - a == stride for a, b in itertools.pairwise(offsets)))
 
 
 def _schema(record: Schema) -> dict[str, Any]:
