@@ -1,7 +1,10 @@
 """Recording sessions to MCAP (see ``docs/recordings.md``) and reading them back.
 
-One file per session, ``recordings/d{day}-session{NN}.mcap`` in the participant's folder;
-JSON messages with JSON schemas on the topics of :class:`Topic`.
+One file per session, ``recordings/d{day}-session{NN}.mcap`` in the participant's folder:
+a message per joint sample on ``/joint_samples`` (ROS 2 CDR, :mod:`.joint_sample`), which
+Foxglove plots, and JSON messages with JSON schemas on the other topics of :class:`Topic`.
+Recordings of format 1 (``/joints`` blocks) are read too, and :mod:`.convert` rewrites
+them in the current format.
 """
 
 from hilo_protocol.recording.reader import (
