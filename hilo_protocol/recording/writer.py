@@ -6,9 +6,10 @@ Joint samples go to ``/joint_samples``, one message per sample (CDR, see
 Crash behaviour: samples are written in chunks of at most ``message_span_s`` (1 s) of
 samples, and the MCAP chunk is ended and handed to the OS after every such chunk and
 every event, so a ``kill -9`` loses at most the last second of samples and never a
-completed trial; the file is fsync'd when a trial or session ends. :meth:`Recorder.close` (also on
-Ctrl-C) writes the summary and index. A file without them (a killed session) is still
-read by :mod:`hilo_protocol.recording.reader`, which falls back to a linear read.
+completed trial; the file is fsync'd when a trial or session ends.
+:meth:`Recorder.close` (also on Ctrl-C) writes the summary and index. A file without
+them (a killed session) is still read by :mod:`hilo_protocol.recording.reader`, which
+falls back to a linear read.
 
 A write that fails (full disk, read-only mount) raises
 :class:`~hilo_protocol.errors.StorageError` naming the file — never a device fault: the
@@ -147,7 +148,7 @@ class Recorder:
         if self._fsync:
             fsync_dir(self.path.parent)  # the new file survives a power cut
         self._writer = BulkWriter(self._fh, chunk_size=64 * 1024 * 1024,
-                              compression=_COMPRESSION[compression])
+                                  compression=_COMPRESSION[compression])
         self._writer.start(library=f"hilo-protocol/{__version__}; {MCAP_LIBRARY}")
         self._channels = self._register()
         self._writer.add_metadata("hilo_protocol", {
@@ -196,10 +197,8 @@ class Recorder:
             self._cursor = max(self._cursor, self._break_end_ns)
         t = self._now()
         if name == "trial_started":
-            stiffness = event.get("stiffness")
             self._attempt = _Attempt(str(event["step"]), int(event.get("attempt", 1)), t,
-                                     end_ns=t, stiffness=None if stiffness is None else
-                                     np.asarray(stiffness, dtype=float))
+                                     end_ns=t, stiffness=_gains(event.get("stiffness")))
         elif name == "break_started":
             self._break_end_ns = t + int(float(event.get("duration_s", 0.0)) * 1e9)
         self._write(Topic.EVENTS, t, event)
@@ -363,6 +362,15 @@ class Recorder:
         self._writer.flush()
         if self._fsync:
             os.fsync(self._fh.fileno())
+
+
+def _gains(value: Any) -> np.ndarray | None:
+    """A 2×2 stiffness of an event, or None (then the samples record NaN)."""
+    try:
+        gains = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return gains.reshape(2, 2) if gains.size == 4 else None
 
 
 def _slice(block: SampleBlock, start: int, stop: int) -> SampleBlock:
