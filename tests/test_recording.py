@@ -785,3 +785,19 @@ def test_a_channel_registered_late_comes_before_its_samples(tmp_path: Path) -> N
         assert _streamed_samples(path) == len(block)  # before finish: no summary yet
         writer.finish()
     assert _streamed_samples(path) == len(block)
+
+
+def test_a_killed_format_1_file_converts_as_far_as_it_reads(tmp_path: Path) -> None:
+    from hilo_protocol.recording.convert import convert_file
+
+    [original] = list_recordings(FORMAT_1)
+    data = original.read_bytes()
+    killed = tmp_path / "killed.mcap"
+    killed.write_bytes(data[: len(data) * 2 // 3])  # mid-way through the second trial
+    target = tmp_path / "out" / "S1" / "recordings" / "d1-session01.mcap"
+    written = convert_file(killed, target)
+    assert 200 <= written < 600
+    assert Recording(target).complete
+    first = load_trial(tmp_path / "out" / "S1", "d1/bout1/trial1")
+    assert first.complete and np.array_equal(first.angle, load_trial(
+        FORMAT_1, "d1/bout1/trial1").angle)
