@@ -2,7 +2,7 @@
 
 A message per sample, encoded as ROS 2 CDR (message encoding ``cdr``) and described by a
 ROS 2 message definition (schema encoding ``ros2msg``, schema name
-:data:`SCHEMA_NAME`). Foxglove, the mcap CLI and every MCAP library with ROS 2 support
+:data:`SCHEMA_NAME`). Foxglove and every MCAP library with ROS 2 support
 (``mcap-ros2-support`` in Python, ``@foxglove/rosmsg2-serialization`` in TypeScript)
 decode it without this package; its fields are plain numbers, so Foxglove's Plot panel
 plots ``/joint_samples.angle_left_hip`` against the message's log time (the sample's
