@@ -16,6 +16,7 @@ after the 4-byte encapsulation header, so no field needs padding.
 
 from __future__ import annotations
 
+import functools
 import struct
 from typing import Any
 
@@ -65,6 +66,7 @@ def _definition() -> str:
 DEFINITION = _definition()
 
 
+@functools.lru_cache(maxsize=256)
 def message_dtype(step: str) -> np.dtype:
     """The packed layout of one message of ``step`` (its size depends on the id's length)."""
     length = len(step.encode()) + 1  # CDR strings count their NUL terminator
