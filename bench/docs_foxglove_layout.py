@@ -45,9 +45,9 @@ def series(value: str, label: str, *, enabled: bool = True, color: str | None = 
 def plot(title: str, paths: list[dict[str, Any]], y_label: str, **extra: Any
          ) -> dict[str, Any]:
     """A Plot panel's config: a time series unless ``extra`` says otherwise."""
-    return {"title": title, "paths": paths, "showLegend": True, "legendDisplay": "floating",
-            "showXAxisLabels": True, "showYAxisLabels": True, "isSynced": True,
-            "xAxisVal": "timestamp", "yAxisLabel": y_label, **extra}
+    return {"foxglovePanelTitle": title, "paths": paths, "showLegend": True,
+            "legendDisplay": "floating", "showXAxisLabels": True, "showYAxisLabels": True,
+            "isSynced": True, "xAxisVal": "timestamp", "yAxisLabel": y_label, **extra}
 
 
 def cyclogram(leg: str, enabled: bool) -> list[dict[str, Any]]:
@@ -100,7 +100,8 @@ def layout() -> dict[str, Any]:
             series("/optimizer.mean[1]", "mean knee"),
             series("/optimizer.sigma", "σ"),
         ], "stiffness [Nm/rad]"),
-        "RawMessages!events": {"topicPath": "/events", "diffEnabled": False,
+        "RawMessages!events": {"foxglovePanelTitle": "Events", "topicPath": "/events",
+                               "diffEnabled": False,
                                "diffMethod": "custom", "diffTopicPath": "",
                                "showFullMessageForDiff": False, "expansion": "all"},
     }
