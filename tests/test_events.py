@@ -25,10 +25,9 @@ from tests.test_engine import app_for
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "hilo_protocol"
 EVENTS_MODULE = PACKAGE / "storage" / "events.py"
-#: Modules another change is rewriting at the same time; they still spell event names as
-#: literals and are converted once it has landed (the test fails when one no longer does,
-#: so the list only shrinks).
-NOT_YET_TYPED = {"recording/writer.py", "recording/reader.py"}
+#: Modules that still spell event names as literals (none now; the test fails when one
+#: listed here no longer does, so the list only shrinks).
+NOT_YET_TYPED: set[str] = set()
 #: A journal of release 0.1.0: day 1 of ``protocol=quick`` on the fake device, killed
 #: (SIGKILL, ``HILO_CRASH_AT=trial.after_samples:10``) during bout 2, trial 2.
 OLD_JOURNAL = Path(__file__).parent / "fixtures" / "journal-0.1.0-killed-in-day1.jsonl"

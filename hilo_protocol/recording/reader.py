@@ -32,6 +32,7 @@ from hilo_protocol.drivers.base import LEGS, SampleBlock
 from hilo_protocol.engine.trial import score_trial
 from hilo_protocol.recording import joint_sample
 from hilo_protocol.recording.schemas import QUANTITIES, SAMPLE_COLUMNS, Topic, joint_columns
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.folder import ParticipantFolder
 
 _MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
@@ -405,7 +406,7 @@ def _journal_completion(source: ParticipantFolder | Path | str, step_id: str,
     if not journal.is_file():
         return None
     for e in read_journal(journal).events:
-        if e["event"] == "trial_completed" and e["step"] == step_id and \
+        if e["event"] == EventName.trial_completed and e["step"] == step_id and \
                 e.get("attempt", 1) == attempt:
             return e
     return None

@@ -55,6 +55,7 @@ from hilo_protocol.recording.schemas import (
 )
 from hilo_protocol.storage.atomic import critical_section, fsync_dir
 from hilo_protocol.storage.crash import crashpoint
+from hilo_protocol.storage.events import EventName
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
@@ -191,21 +192,22 @@ class Recorder:
     def _record_event(self, event: dict[str, Any]) -> None:
         name = event.get("event")
         self._remember(event)
-        if name in ("trial_started", "trial_completed", "trial_aborted"):
+        if name in (EventName.trial_started, EventName.trial_completed, EventName.trial_aborted):
             self._end_attempt()
-        elif name == "break_completed":
+        elif name == EventName.break_completed:
             self._cursor = max(self._cursor, self._break_end_ns)
         t = self._now()
-        if name == "trial_started":
+        if name == EventName.trial_started:
             self._attempt = _Attempt(str(event["step"]), int(event.get("attempt", 1)), t,
                                      end_ns=t, stiffness=_gains(event.get("stiffness")))
-        elif name == "break_started":
+        elif name == EventName.break_started:
             self._break_end_ns = t + int(float(event.get("duration_s", 0.0)) * 1e9)
         self._write(Topic.EVENTS, t, event)
         self._derived(name, event, t)
         self._writer.flush()
-        if name in ("trial_completed", "trial_aborted", "session_interrupted",
-                    "session_ended", "day_completed"):
+        if name in (EventName.trial_completed, EventName.trial_aborted,
+                    EventName.session_interrupted, EventName.session_ended,
+                    EventName.day_completed):
             self._sync()
 
     def on_samples(self, step: Step, block: SampleBlock) -> None:
@@ -311,19 +313,20 @@ class Recorder:
 
     # -- events --------------------------------------------------------------------------
     def _remember(self, event: dict[str, Any]) -> None:
-        if event.get("event") == "generation_asked":
+        if event.get("event") == EventName.generation_asked:
             self._population[int(event["generation"])] = list(event.get("candidates", []))
 
     def _derived(self, name: Any, event: dict[str, Any], t: int) -> None:
         """The ``/steps``, ``/costs`` and ``/optimizer`` messages an event implies."""
-        status = {"trial_started": "started", "trial_completed": "completed",
-                  "trial_aborted": "aborted", "break_started": "started",
-                  "break_completed": "completed", "break_interrupted": "interrupted"}
+        status = {EventName.trial_started: "started", EventName.trial_completed: "completed",
+                  EventName.trial_aborted: "aborted", EventName.break_started: "started",
+                  EventName.break_completed: "completed",
+                  EventName.break_interrupted: "interrupted"}
         if name in status:
             self._write(Topic.STEPS, t, self._step_message(event, status[name]))
-        if name == "trial_completed":
+        if name == EventName.trial_completed:
             self._write(Topic.COSTS, t, _cost_message(event))
-        elif name == "generation_told":
+        elif name == EventName.generation_told:
             generation = int(event["generation"])
             self._write(Topic.OPTIMIZER, t, {
                 "seq": event.get("seq"), "generation": generation,
