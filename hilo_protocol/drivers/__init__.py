@@ -45,8 +45,11 @@ def driver_class(name: str) -> type[DeviceDriver]:
 
 
 def create_driver(name: str, context: DeviceContext) -> DeviceDriver:
-    """Instantiate the driver ``name`` for ``context``."""
-    return driver_class(name)(context)
+    """Instantiate the driver ``name`` for ``context`` (through its ``create`` classmethod
+    if it has one: a driver may pick how it runs, e.g. the CAN loop in its own process)."""
+    cls = driver_class(name)
+    factory = getattr(cls, "create", None)
+    return factory(context) if callable(factory) else cls(context)
 
 
 __all__ = ["DeviceContext", "DeviceDriver", "available_drivers", "create_driver"]

@@ -55,6 +55,20 @@ SAFE_STATE_WAIT_S = 0.05
 RATE_RANGE_HZ = (10.0, 2000.0)
 
 
+def check_firmware_state(driver: str, state: dict[str, Any] | None) -> None:
+    """Refuse a journaled simulated-firmware state of another participant model."""
+    recorded = (state or {}).get("firmware")
+    version = (state or {}).get("firmware_model", 1)
+    if recorded and version != FIRMWARE_MODEL_VERSION:
+        raise UserError(f"{driver} driver: this participant's journal holds the "
+                        f"simulated firmware's participant of an earlier release (model "
+                        f"{version}, now {FIRMWARE_MODEL_VERSION}): the virtual "
+                        "participant is now the simulator's own model, so its "
+                        "recorded state cannot carry over — finish the study with "
+                        "that release or start the participant again in a new data "
+                        "folder")
+
+
 class CanExoskeleton(DeviceDriver):
     """The ``can`` driver (see the module docstring and docs/can.md)."""
 
@@ -75,7 +89,20 @@ class CanExoskeleton(DeviceDriver):
                             "hardware): run with realtime=true, so trials and breaks take "
                             "their real time")
 
-    def __init__(self, context: DeviceContext) -> None:
+    @classmethod
+    def create(cls, context: DeviceContext) -> DeviceDriver:
+        """The driver for ``context``: this class, or with ``isolation`` resolving to a
+        process (real time, by default) the engine's side of a loop in a process of its
+        own (:class:`~hilo_protocol.drivers.can.isolated.IsolatedCan`, docs/can.md §10)."""
+        cls.check_profile(context.options, context.limits, context.realtime, context.rate_hz)
+        if parse_options(context.options, context.rate_hz).isolated(context.realtime):
+            from hilo_protocol.drivers.can.isolated import IsolatedCan
+            return IsolatedCan(context)
+        return cls(context)
+
+    def __init__(self, context: DeviceContext, bus: can.BusABC | None = None) -> None:
+        """``bus``: the bus to the device, already open (the loop's own process gets its
+        end of a socket pair); None opens the profile's python-can interface."""
         super().__init__(context)
         self.check_profile(context.options, context.limits, context.realtime, context.rate_hz)
         self.options: CanOptions = parse_options(context.options, context.rate_hz)
@@ -86,7 +113,7 @@ class CanExoskeleton(DeviceDriver):
         #: Set by every safe state: no live frame goes out (checked per frame, under the
         #: wire lock) until the next trial starts armed, i.e. after an explicit re-arm.
         self._safe_latched = False
-        self.bus = self._open_bus()
+        self.bus = bus if bus is not None else self._open_bus()
         self._firmware_bus: can.BusABC | None = None
         self.firmware: SimulatedFirmware | None = None
         self.loop = HostLoop(self, self.bus.recv, self.layout, self.lockstep)
@@ -316,17 +343,8 @@ class CanExoskeleton(DeviceDriver):
 
     def _start_day(self, day: int, state: dict[str, Any] | None) -> None:
         if self.firmware is not None:
-            recorded = (state or {}).get("firmware")
-            version = (state or {}).get("firmware_model", 1)
-            if recorded and version != FIRMWARE_MODEL_VERSION:
-                raise UserError(f"{self.name} driver: this participant's journal holds the "
-                                f"simulated firmware's participant of an earlier release (model "
-                                f"{version}, now {FIRMWARE_MODEL_VERSION}): the virtual "
-                                "participant is now the simulator's own model, so its "
-                                "recorded state cannot carry over — finish the study with "
-                                "that release or start the participant again in a new data "
-                                "folder")
-            self.firmware.start_day(day, recorded)
+            check_firmware_state(self.name, state)
+            self.firmware.start_day(day, (state or {}).get("firmware"))
 
     def _state(self) -> dict[str, Any]:
         if self.firmware is None:

@@ -286,6 +286,8 @@ class SimulatedFirmware:
             self._send_states()
 
     def _disable(self) -> None:
+        if self.enabled:
+            log.info("simulated firmware disabled by the host (zero torque)")
         self.enabled = False
         self.command[:] = 0.0
         if self.legs is not None:

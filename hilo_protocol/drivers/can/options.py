@@ -53,6 +53,14 @@ REQUIRED_FIELDS: dict[str, frozenset[str]] = {
 }
 
 
+class Isolation(StrEnum):
+    """Where the host loop runs (docs/can.md §10)."""
+
+    auto = "auto"  # a process of its own in real time, a thread in lock-step
+    thread = "thread"  # a thread of the engine's process
+    process = "process"  # a process of its own, with real-time scheduling
+
+
 class Pacing(StrEnum):
     """How the host loop is paced."""
 
@@ -125,6 +133,17 @@ class CanOptions:
     error_frame_limit: int = 20  # error frames within one second → bus error fault
     block_s: float = 1.0
     simulated_firmware: FirmwareOptions = field(default_factory=FirmwareOptions)
+    isolation: Isolation = Isolation.auto
+    rt_priority: int = 80  # SCHED_FIFO priority of the loop's process; 0: normal scheduling
+    cpu_affinity: tuple[int, ...] | None = None  # CPUs the loop's process runs on
+    lock_memory: bool = True  # mlockall in the loop's process
+    sample_buffer: int = 4096  # samples the path to the engine holds; beyond, dropped
+
+    def isolated(self, realtime: bool) -> bool:
+        """Whether the host loop runs in a process of its own."""
+        if self.isolation == Isolation.auto:
+            return not self.lockstep(realtime)
+        return self.isolation == Isolation.process
 
     def lockstep(self, realtime: bool) -> bool:
         """Whether the host steps the device (lock-step) rather than following it."""
@@ -281,6 +300,18 @@ def parse_options(options: dict[str, Any], rate_hz: float) -> CanOptions:
         pacing = Pacing(get("pacing", "auto"))
     except ValueError:
         raise _fail("pacing", "auto, lockstep or realtime", get("pacing")) from None
+    try:
+        isolation = Isolation(get("isolation", "auto"))
+    except ValueError:
+        raise _fail("isolation", "auto, thread or process", get("isolation")) from None
+    lock_memory = get("lock_memory", True)
+    if not isinstance(lock_memory, bool):
+        raise _fail("lock_memory", "true or false", lock_memory)
+    cpus = get("cpu_affinity")
+    if cpus is not None:
+        if not isinstance(cpus, (list, tuple)) or not cpus:
+            raise _fail("cpu_affinity", "a list of CPU numbers, or null", cpus)
+        cpus = tuple(int(_number("cpu_affinity", c, 0, 4095, integer=True)) for c in cpus)
     period = 1.0 / rate_hz
     deadline = get("deadline_s")
     out = CanOptions(
@@ -306,6 +337,11 @@ def parse_options(options: dict[str, Any], rate_hz: float) -> CanOptions:
                                       1e6, integer=True)),
         block_s=_number("block_s", get("block_s", 1.0), period, 60.0),
         simulated_firmware=_firmware(get("simulated_firmware", {})),
+        isolation=isolation,
+        rt_priority=int(_number("rt_priority", get("rt_priority", 80), 0, 99, integer=True)),
+        cpu_affinity=cpus, lock_memory=lock_memory,
+        sample_buffer=int(_number("sample_buffer", get("sample_buffer", 4096), 16, 1 << 24,
+                                  integer=True)),
     )
     if out.heartbeat_timeout_s <= out.heartbeat_period_s:
         raise _fail("heartbeat_timeout_s", f"> heartbeat_period_s={out.heartbeat_period_s}",
