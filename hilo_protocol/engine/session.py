@@ -370,6 +370,8 @@ class Session:
                         config_file=config_file, settings=prep.settings,
                         stale_lock=self.lock.previous_holder, message=describe_resume(prep),
                         path_file=prep.path_file.journal() if prep.path_file else None)
+            for event, fields in getattr(driver, "take_notices", list)():
+                engine.emit(event, **fields)  # e.g. realtime_refused, once per session
             if self.snapshot_rejected is not None:
                 engine.emit("optimizer_state_rejected", reason=self.snapshot_rejected)
             if prep.drift:

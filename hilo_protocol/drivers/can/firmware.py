@@ -91,6 +91,7 @@ class SimulatedFirmware:
         self.tick_count = 0
         self.enabled = False
         self.fault_code: int | None = None
+        self.latched_tick: int | None = None  # the period the fault latched in
         self.estop_pressed = False
         self.silent = False
         self.command = np.zeros(4)
@@ -300,6 +301,7 @@ class SimulatedFirmware:
     def _latch(self, code: int, joint: int) -> None:
         if self.fault_code is None:
             self.fault_code = code
+            self.latched_tick = self.tick_count
             self.command[:] = 0.0
             log.info("simulated firmware latched fault %s", self.layout.fault_codes.get(code))
             self._send_fault(joint)

@@ -136,6 +136,8 @@ class IsolatedCan(DeviceDriver):
     """``driver: can`` with the host loop in a process of its own (module docstring)."""
 
     name = "can"
+    #: The loop process's entry point (a test swaps it to simulate a refusal).
+    loop_target = staticmethod(loop_main)
 
     @classmethod
     def check_profile(cls, options: dict[str, Any], limits: DeviceLimits, realtime: bool,
@@ -165,7 +167,7 @@ class IsolatedCan(DeviceDriver):
             ctx = _spawn()
             self._conn, child = ctx.Pipe()
             self.process = ctx.Process(
-                target=loop_main, name="hilo-can-loop", daemon=True,
+                target=self.loop_target, name="hilo-can-loop", daemon=True,
                 args=(child, host_sock, self.ring.path, self.ring.capacity, context,
                       self.options))
             self.process.start()

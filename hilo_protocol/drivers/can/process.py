@@ -34,12 +34,15 @@ from hilo_protocol.drivers.can.realtime import (
     RealtimeReport,
     apply_realtime,
     collect_between_trials,
+    name_process,
     quiet_gc,
 )
 from hilo_protocol.drivers.safety import Fault, FaultKind
 
 log = logging.getLogger(__name__)
 
+#: The processes' names (``ps``, ``top``, ``/proc/<pid>/comm``).
+LOOP_PROCESS_NAME, DEVICE_PROCESS_NAME = "hilo-can-loop", "hilo-can-device"
 #: The loop process's blocks of samples towards the ring (seconds, at least a period).
 RING_BLOCK_S = 0.05
 #: How long the orphaned device waits for the host to go before it stops itself.
@@ -149,6 +152,7 @@ def loop_main(conn: Any, sock: Any, ring_path: str, ring_capacity: int,
               context: DeviceContext, options: CanOptions) -> None:
     """The host loop's process (a ``spawn`` target)."""
     report = _rt(options)  # first: every thread started from here on inherits it
+    name_process(LOOP_PROCESS_NAME)
     _logging("loop")
     from hilo_protocol.drivers.can.driver import CanExoskeleton
     from hilo_protocol.drivers.can.ring import SampleRing
@@ -171,12 +175,13 @@ def loop_main(conn: Any, sock: Any, ring_path: str, ring_capacity: int,
 def device_main(conn: Any, sock: Any, context: DeviceContext, options: CanOptions) -> None:
     """The simulated firmware as a node of its own (a ``spawn`` target)."""
     report = _rt(options)  # real-time firmware, as on the device
+    name_process(DEVICE_PROCESS_NAME)
     _logging("firmware")
     from hilo_protocol.drivers.can.firmware import SimulatedFirmware
     from hilo_protocol.drivers.can.layout import Layout
     from hilo_protocol.drivers.can.socket_bus import SocketBus
     try:
-        bus = SocketBus(sock)
+        bus = SocketBus(sock, drop_when_full=True)
         firmware = SimulatedFirmware(
             Layout(options, context.limits), bus, participant_seed=context.participant_seed,
             path=context.reference_path, trained_index=context.trained_index,
@@ -231,7 +236,8 @@ def _device_call(firmware: Any, kind: str, args: list[Any]) -> Any:
     elif kind == "status":
         return {"fault_code": firmware.fault_code, "enabled": firmware.enabled,
                 "command": firmware.command.tolist(), "stats": dict(firmware.stats),
-                "tick_count": firmware.tick_count,
+                "tick_count": firmware.tick_count, "latched_tick": firmware.latched_tick,
+                "timeout_ticks": firmware.timeout_ticks,
                 "last_command_tick": firmware.last_command_tick.tolist()}
     else:
         raise ValueError(f"unknown request {kind!r}")

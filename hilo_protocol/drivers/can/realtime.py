@@ -16,6 +16,8 @@ from typing import Any
 
 #: mlockall flags (Linux, <sys/mman.h>).
 MCL_CURRENT, MCL_FUTURE = 1, 2
+#: prctl option naming the calling thread (Linux, <linux/prctl.h>).
+PR_SET_NAME = 15
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,15 @@ def lock_memory() -> str | None:
         errno = ctypes.get_errno()
         return _reason(OSError(errno, os.strerror(errno)))
     return None
+
+
+def name_process(name: str) -> None:
+    """The name ``ps``, ``top`` and ``/proc/<pid>/comm`` show (Linux; at most 15 bytes)."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_NAME, ctypes.c_char_p(name.encode()[:15]), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
 
 
 def apply_realtime(priority: int, cpus: tuple[int, ...] | None, lock: bool) -> RealtimeReport:

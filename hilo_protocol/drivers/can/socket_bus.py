@@ -48,10 +48,15 @@ class SocketBus(can.BusABC):
     """One end of a :func:`socket_pair` as a python-can bus."""
 
     def __init__(self, sock: socket.socket, channel: Any = "hilo-socket-pair",
-                 **kwargs: Any) -> None:
+                 drop_when_full: bool = False, **kwargs: Any) -> None:
+        """``drop_when_full``: a frame the other node has no room for is lost (counted in
+        :attr:`overflowed`), as a frame nobody receives — the device's side, which
+        starts talking before the host listens; else :class:`can.CanError`."""
         self.sock = sock
         self.sock.setblocking(False)
         self.peer_closed = False
+        self.drop_when_full = drop_when_full
+        self.overflowed = 0
         self.channel_info = str(channel)
         super().__init__(channel=channel, **kwargs)
 
@@ -67,6 +72,9 @@ class SocketBus(can.BusABC):
                 self.sock.send(packet)
                 return
             except BlockingIOError:
+                if self.drop_when_full:
+                    self.overflowed += 1
+                    return
                 _, ready, _ = select.select([], [self.sock], [], timeout or 0.0)
                 if not ready:
                     raise can.CanError("socket bus: send buffer full") from None
