@@ -9,8 +9,9 @@ import pytest
 
 from hilo_protocol.drivers.base import DeviceDriver
 from hilo_protocol.drivers.can import CanExoskeleton
+from hilo_protocol.drivers.can.isolated import IsolatedCan
 from hilo_protocol.drivers.sim import SimulatedExoskeleton
-from tests.can_helpers import BusMonitor, can_context, fake_context
+from tests.can_helpers import BusMonitor, can_context, command, fake_context
 from tests.driver_conformance import CommandMonitor, DriverConformance, WireCommand
 from tests.fakes import FakeExoskeleton
 
@@ -85,6 +86,24 @@ class TestCanRealtimeShippedTimings(CanConformance):
 
     def make_driver(self) -> DeviceDriver:
         return CanExoskeleton(can_context(realtime=True, block_s=0.1))
+
+
+@pytest.mark.slow
+class TestCanIsolated(DriverConformance):
+    """The CAN driver with its loop in a process of its own (real time, the default there)
+    and the simulated firmware in another, on a socket bus; the envelope, watchdog,
+    emergency stop and ramp in the loop's process. Its wire is not watchable from here."""
+
+    streaming = True
+    trial_s = 0.5
+
+    def make_driver(self) -> DeviceDriver:
+        return IsolatedCan(can_context(realtime=True, patient=True, block_s=0.1))
+
+    def test_the_watchdog_supervises_the_loop(self, driver: DeviceDriver) -> None:
+        assert isinstance(driver, IsolatedCan)  # the watchdog is in the loop's process
+        assert driver.run_trial(command(self.trial_s)).completed
+        assert driver.process.is_alive() and not driver.faulted
 
 
 @pytest.mark.hardware

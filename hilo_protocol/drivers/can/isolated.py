@@ -295,7 +295,8 @@ class IsolatedCan(DeviceDriver):
                     if on_block is not None:
                         on_block(block)
         except BaseException:
-            self._abort()
+            if result is None:  # the loop's process still runs the trial: end it there
+                self._abort()
             raise
         finally:
             dropped = self.ring.dropped - dropped_before
