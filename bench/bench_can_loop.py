@@ -1,8 +1,31 @@
-"""The CAN host loop at 100 Hz in real time over python-can's virtual bus.
+"""The CAN host loop at 100 Hz in real time: its own process, real-time vs normal scheduling.
 
-    /work/venv/bin/python bench/bench_can_loop.py            # 60 s, as in the issue
-    /work/venv/bin/python bench/bench_can_loop.py --seconds 10 --rate 1000
-    /work/venv/bin/python bench/bench_can_loop.py --seconds 10 --load saturated
+    python bench/bench_can_loop.py                  # 600 s a side, as in issue 14
+    python bench/bench_can_loop.py --seconds 90     # shorter
+    python bench/bench_can_loop.py --mode thread --seconds 10 --load both   # the old loop
+
+**``--mode session``** (the default): while bench/load.py saturates every core (2 × cores
+busy processes), a whole ``protocol=quick`` day over CAN in real time through the real
+CLI — the host loop in its own process (``device.options.isolation``, docs/can.md §10),
+the simulated firmware in another (real-time pacing), the console (``console=plain``),
+the feedback page with one headless client reading its event stream, and MCAP recording
+— twice, side by side: with real-time scheduling (``device.options.rt_priority=80``)
+and with normal scheduling (``rt_priority=0``); the simulated device keeps SCHED_FIFO
+in both (it plays the hardware). Its ``--seconds`` are spread over the day's 20 trials;
+a session a fault ends is rerun, as a lab would, until the day completes. From the
+journal (every trial's diagnostics), as p50 (median trial) / p99 (worst trial) / max:
+
+* lateness — a joint-state frame on the bus → the loop has it;
+* sensor→command latency — a sample's first joint-state frame on the bus → its torque
+  commands sent (and, at the host, its last frame received → commands sent);
+* missed deadlines (commands later than one period), samples dropped on their way to
+  the engine, and watchdog/timeout trips (aborted trials, device faults).
+
+Beside them, the machine's own floor measured in the same run under the same load: a
+bare paced 100 Hz loop in a process of its own, with and without SCHED_FIFO.
+
+**``--mode thread``**: the host loop as a thread of the bench's process (the in-process
+driver, lock-step's default), on the virtual bus:
 
 One trial of ``--seconds`` against the simulated firmware (the virtual participant walks,
 stiffness 200 Nm/rad on the trained leg). Reported, as p50 / p99 / max:
@@ -21,11 +44,11 @@ machine and Python give any 100 Hz loop. Ratios are against it. Lock-step throug
 much faster than real time the same loop runs unpaced) closes the report, with its
 watchdog trips (always none: in lock-step the timeouts count device periods).
 
-With ``--load both`` (the default) everything runs twice, side by side: on the machine as
-it is, then with every core saturated by bench/load.py (2 × cores busy processes). These
-are the figures the tests no longer assert (missed deadlines, jitter, lateness: a busy
-machine moves them, and they are measurements, not pass/fail); the shipped timeouts'
-trips under load are reported here too.
+With ``--load both`` (thread mode's default) everything runs twice, side by side: on
+the machine as it is, then with every core saturated by bench/load.py. These are the
+figures the tests no longer assert (missed deadlines, jitter, lateness: a busy machine
+moves them, and they are measurements, not pass/fail); the shipped timeouts' trips under
+load are reported here too.
 """
 
 from __future__ import annotations
@@ -33,9 +56,15 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib.util
+import json
+import os
+import re
+import subprocess
 import sys
+import tempfile
 import threading
 import time
+import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -191,18 +220,199 @@ def report(name: str, run: dict[str, Any], base: tuple[float, float, float]) -> 
           + "".join(f"\n  {t}" for t in run["trips"]))
 
 
+# -- session mode: the whole CLI, the loop in its own process -----------------------------
+BARE_LOOP = """
+import gc, os, select, sys, time
+if int(sys.argv[1]):
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(sys.argv[1])))
+    except PermissionError:
+        print("refused", flush=True)
+gc.disable()
+period, end = 1.0 / float(sys.argv[2]), time.perf_counter() + float(sys.argv[3])
+nxt, late = time.perf_counter() + period, []
+while nxt < end:
+    while (now := time.perf_counter()) < nxt:
+        select.select([], [], [], nxt - now)
+    late.append(time.perf_counter() - nxt)
+    nxt += period
+print(" ".join(f"{x * 1e3:.4f}" for x in late))
+"""
+
+
+def bare_loop(priority: int, rate: float, seconds: float) -> tuple[float, float, float]:
+    """p50/p99/max lateness (ms) of a bare paced loop in a process of its own."""
+    out = subprocess.run([sys.executable, "-c", BARE_LOOP, str(priority), str(rate),
+                          str(seconds)], capture_output=True, text=True, check=True).stdout
+    values = out.split()
+    if values and values[0] == "refused":
+        values = values[1:]
+    return stats(np.array([float(v) for v in values]))
+
+
+def cli() -> list[str]:
+    """The installed console script beside this Python, else ``-m hilo_protocol``."""
+    script = Path(sys.executable).with_name("hilo-protocol")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "hilo_protocol"]
+
+
+def feedback_client(stderr_lines: list[str], stop: threading.Event, counts: dict[str, int]
+                    ) -> None:
+    """One headless client of the feedback page: reads its event stream until it ends."""
+    url = None
+    while url is None and not stop.is_set():
+        for line in list(stderr_lines):
+            m = re.search(r"feedback page: (http://\S+?)/? ", line)
+            if m:
+                url = m.group(1)
+        time.sleep(0.1)
+    while url is not None and not stop.is_set():
+        try:
+            with urllib.request.urlopen(f"{url}/events", timeout=5) as stream:
+                for raw in stream:
+                    if raw.startswith(b"event:"):
+                        counts["events"] += 1
+                    if stop.is_set():
+                        return
+        except OSError:
+            time.sleep(0.2)
+
+
+#: Sessions a side at most (each device fault ends one; the next resumes the day).
+MAX_RERUNS = 25
+
+
+def session_run(priority: int, seconds: float, rate: float) -> dict[str, Any]:
+    """One ``protocol=quick`` day in real time over CAN; the journal's trial figures."""
+    trial_s = max(round(seconds / 20.0, 1), 3.0)
+    discard_s = min(1.0, trial_s / 3)
+    args = ["+participant=S1", "device=exo_h3", "realtime=true", "protocol=quick",
+            "console=plain", "record=true", "feedback.enabled=true", "feedback.port=0",
+            f"device.rate_hz={rate:g}", f"device.options.rt_priority={priority}",
+            f"protocol.familiarisation.duration_s={trial_s}",
+            "protocol.familiarisation.break_after_s=1", "protocol.optimisation.break_s=1",
+            *(f"protocol.{p}.trial_s={trial_s}" for p in ("optimisation", "validation",
+                                                          "final")),
+            *(f"protocol.{p}.discard_s={discard_s}" for p in ("optimisation", "validation",
+                                                            "final"))]
+    runs, events, feedback, tail = 0, [], 0, ""
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="hilo-bench-can-") as tmp:
+        env = {k: v for k, v in os.environ.items() if not k.startswith("HILO_")}
+        code = 3
+        while code == 3 and runs < MAX_RERUNS:  # a device fault: rerun to resume, as a lab
+            runs += 1
+            proc = subprocess.Popen([*cli(), *args], cwd=tmp, env=env, text=True,
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            lines: list[str] = []
+            stop = threading.Event()
+            counts = {"events": 0}
+            client = threading.Thread(target=feedback_client, args=(lines, stop, counts),
+                                      daemon=True)
+            client.start()
+            assert proc.stderr is not None
+            for line in proc.stderr:
+                lines.append(line)
+            code = proc.wait()
+            stop.set()
+            feedback += counts["events"]
+            tail = "".join(lines[-12:])
+        wall = time.perf_counter() - started
+        journal = Path(tmp) / "data" / "quick" / "S1" / "journal.jsonl"
+        events = [json.loads(x) for x in journal.read_text().splitlines() if x.strip()] \
+            if journal.exists() else []
+    trials = [e for e in events if e["event"] in ("trial_completed", "trial_aborted")]
+    notices = [e for e in events if e["event"] == "realtime_refused"]
+    return {"code": code, "wall": wall, "trials": trials, "notices": notices, "runs": runs,
+            "feedback_events": feedback, "trial_s": trial_s, "stderr": tail}
+
+
+def _across(trials: list[dict[str, Any]], key: str) -> tuple[float, float, float]:
+    """p50 of the median trial, p99 of the worst, max of all (ms)."""
+    d = [t["diagnostics"][key] for t in trials if key in t.get("diagnostics", {})]
+    if not d:
+        return (float("nan"),) * 3  # type: ignore[return-value]
+    return (float(np.median([x["p50"] for x in d])), max(x["p99"] for x in d),
+            max(x["max"] for x in d))
+
+
+def session_mode(args: argparse.Namespace, load: Any) -> None:
+    """Real-time and normal scheduling side by side on a saturated machine."""
+    sides = [("real-time (SCHED_FIFO 80)", 80), ("normal scheduling", 0)]
+    print(f"== the host loop in its own process, {args.rate:g} Hz over CAN, "
+          f"{args.seconds:g} s of trials a side (protocol=quick, 20 trials), console + "
+          "feedback page (1 client) + MCAP recording; every core saturated by "
+          f"{load.default_workers()} busy processes (bench/load.py)", flush=True)
+    results = {}
+    with load.saturate(seconds=min(3 * args.seconds + 600, 3600)):
+        for name, priority in sides:
+            print(f"  bare {args.rate:g} Hz loop, {name} ...", flush=True)
+            base = bare_loop(priority, args.rate, min(args.seconds, 60.0))
+            print(f"  the day, {name} ...", flush=True)
+            results[name] = (base, session_run(priority, args.seconds, args.rate))
+    print()
+    header = f"{'':44s}" + "".join(f"{n:>30s}" for n, _ in sides)
+    print(header)
+
+    def row(label: str, values: list[str]) -> None:
+        print(f"{label:44s}" + "".join(f"{v:>30s}" for v in values))
+
+    def fmt(t: tuple[float, float, float]) -> str:
+        return f"{t[0]:.3f} / {t[1]:.3f} / {t[2]:.3f}"
+
+    runs = [results[n][1] for n, _ in sides]
+    trials = [r["trials"] for r in runs]
+    row("sessions to complete the day", [f"{r['runs']}" + ("" if r["code"] == 0 else
+                                         f" (exit {r['code']})") for r in runs])
+    row("trials (completed / aborted by a fault)", [
+        f"{sum(t['event'] == 'trial_completed' for t in ts)} / "
+        f"{sum(t['event'] == 'trial_aborted' for t in ts)}" for ts in trials])
+    row("samples", [str(sum(t.get("diagnostics", {}).get("ticks", 0) for t in ts))
+                    for ts in trials])
+    print("(ms: p50 median trial / p99 worst trial / max)")
+    row("lateness: frame on bus → loop has it", [fmt(_across(ts, "lateness_ms"))
+                                                  for ts in trials])
+    row("sensor→command: first frame on bus → sent", [fmt(_across(ts, "bus_latency_ms"))
+                                                      for ts in trials])
+    row("sensor→command at host: last frame → sent", [fmt(_across(ts, "latency_ms"))
+                                                      for ts in trials])
+    row("device period jitter (firmware pacing)", [fmt(_across(ts, "jitter_ms"))
+                                                   for ts in trials])
+    row("bare paced loop lateness (the floor)", [fmt(results[n][0]) for n, _ in sides])
+    row("missed deadlines", [str(sum(t.get("diagnostics", {}).get("missed_deadlines", 0)
+                                     for t in ts)) for ts in trials])
+    row("samples dropped before the engine", [
+        str(sum(t.get("diagnostics", {}).get("dropped_samples", 0) for t in ts))
+        for ts in trials])
+    faults = [[t["diagnostics"]["fault"]["kind"] for t in ts
+               if "fault" in t.get("diagnostics", {})] for ts in trials]
+    row("watchdog and timeout trips", [str(len(f)) + (f" ({', '.join(f)})" if f else "")
+                                       for f in faults])
+    row("realtime_refused journaled", [str(len(r["notices"])) for r in runs])
+    row("feedback events read by the client", [str(r["feedback_events"]) for r in runs])
+    row("wall time of the day, all sessions (s)", [f"{r['wall']:.0f}" for r in runs])
+    for name, r in zip([n for n, _ in sides], runs, strict=True):
+        if r["code"] != 0:
+            print(f"\n[{name}] exit {r['code']}; its stderr ends:\n{r['stderr']}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--mode", choices=("session", "thread"), default="session")
+    parser.add_argument("--seconds", type=float, default=600.0,
+                        help="seconds of trials (session: a side, over 20 trials)")
     parser.add_argument("--rate", type=float, default=100.0)
     parser.add_argument("--baseline-seconds", type=float, default=20.0)
     parser.add_argument("--load", choices=("idle", "saturated", "both"), default="both",
-                        help="run on the machine as it is, with every core saturated by "
-                        "bench/load.py, or both, side by side")
+                        help="thread mode: run on the machine as it is, with every core "
+                        "saturated by bench/load.py, or both, side by side")
     args = parser.parse_args()
+    load = load_generator()
+    if args.mode == "session":
+        session_mode(args, load)
+        return
     rate = args.rate
     conditions = ["idle", "saturated"] if args.load == "both" else [args.load]
-    load = load_generator()
     for condition in conditions:
         saturated = condition == "saturated"
         what = f" (every core saturated: {load.default_workers()} busy processes)" \

@@ -58,6 +58,13 @@ options:
   connect_timeout_s: 1.0     # the device must be heard within this at start
   heartbeat_period_s: 0.1
   heartbeat_timeout_s: 0.5   # no device heartbeat this long → fault
+  # The host loop's process (docs/can.md §10). auto: in real time the loop runs in a
+  # process of its own (the simulated firmware in another), in lock-step as a thread.
+  isolation: auto            # auto | process | thread
+  rt_priority: 80            # SCHED_FIFO priority of the loop's process (1-99); 0: normal
+  cpu_affinity: null         # CPUs the loop's process runs on, e.g. [1]; null: any
+  lock_memory: true          # mlockall: the loop's memory is never paged out
+  sample_buffer: 4096        # samples on their way to the engine; beyond, dropped (counted)
   deadline_s: null           # real time: a sample's frames wait this long for each other (null: half a period)
   lockstep_wait_s: 0.02      # lock-step: how long to wait for a lost frame before going on
   error_frame_limit: 20      # more error frames than this within 1 s → fault
@@ -66,6 +73,7 @@ options:
     enabled: true            # false for real hardware (then realtime=true is required)
     command_timeout_s: 0.1   # the device zeroes torque without a command this long
     host_heartbeat_timeout_s: 0.5
+    rt_priority: 80          # its process's SCHED_FIFO priority (isolated loop); 0: normal
     faults:                  # injected faults, for rehearsing failures (docs/can.md)
       drop: 0.0              # probability that a frame the device sends is lost
       drop_commands: 0.0     # probability that a frame the device receives is lost

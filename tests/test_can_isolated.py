@@ -19,7 +19,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hydra import compose, initialize_config_dir
 
+from hilo_protocol.config.load import register_shipped_groups, validate
 from hilo_protocol.drivers.base import SampleBlock
 from hilo_protocol.drivers.can.driver import CanExoskeleton
 from hilo_protocol.drivers.can.firmware import COMMAND_TIMEOUT, HOST_HEARTBEAT_TIMEOUT
@@ -28,6 +30,9 @@ from hilo_protocol.drivers.can.process import LOOP_PROCESS_NAME, loop_main
 from hilo_protocol.drivers.can.realtime import apply_realtime
 from hilo_protocol.drivers.can.ring import SampleRing
 from hilo_protocol.drivers.safety import FaultKind
+from hilo_protocol.engine.operator import AutoOperator, Command
+from hilo_protocol.engine.session import run_session
+from hilo_protocol.storage.journal import read_journal
 from tests.can_helpers import can_context, command
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -145,6 +150,28 @@ def test_without_real_time_scheduling_it_runs_anyway_and_says_so_once(
         assert result.completed and result.diagnostics["scheduling"] == "normal"
     finally:
         driver.close()
+
+
+class StopAtOnce(AutoOperator):
+    """Stops the session before its first step (the journal's start is what is tested)."""
+
+    def poll(self) -> Command | None:
+        return Command.stop
+
+
+def test_the_session_journals_a_refused_real_time_scheduling_once(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(IsolatedCan, "loop_target", staticmethod(refusing_loop_main))
+    register_shipped_groups()
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=["+participant=S1", "protocol=quick",
+                                           "device=exo_h3", "realtime=true",
+                                           f"data_dir={tmp_path}", "console=plain"])
+    run_session(validate(cfg, []), operator=StopAtOnce())
+    events = [e["event"] for e in read_journal(tmp_path / "quick" / "S1" /
+                                                "journal.jsonl").events]
+    assert events.count("realtime_refused") == 1
+    assert events.index("realtime_refused") == events.index("session_started") + 1
 
 
 # -- kill -9 --------------------------------------------------------------------------------

@@ -15,7 +15,11 @@ Accounting per trial (journaled): ``ticks`` processed, ``lost_ticks`` (counter g
 ``period_ms`` and ``jitter_ms`` (tick intervals and their distance from the period),
 ``resyncs`` (lock-step: a period asked for again when the device did not answer in full),
 ``skipped_ticks`` (no command: a joint not heard from yet), ``error_frames``,
-and the sensor-to-command latency and tick period statistics.
+and the sensor-to-command latency and tick period statistics: ``latency_ms`` (a tick's
+last frame received → its commands sent), and where the interface timestamps frames
+(python-can's ``timestamp``, wall time of the frame on the bus) ``lateness_ms`` (a
+joint-state frame on the bus → the loop has it) and ``bus_latency_ms`` (a tick's first
+frame on the bus → its commands sent).
 
 Time. In real time every timeout is in wall seconds. In lock-step the host steps a
 simulated device, so its timeouts are in device time (:class:`DeviceTime`): the periods
@@ -81,6 +85,7 @@ class Tick:
     first: float  # perf_counter() of the first frame
     last: float
     states: dict[int, JointState] = field(default_factory=dict)
+    on_bus: float = 0.0  # the first frame's bus timestamp (time.time(); 0: none)
 
 
 class TrialRun:
@@ -115,6 +120,9 @@ class TrialRun:
                                      "duplicate_frames", "missed_deadlines", "resyncs",
                                      "error_frames", "skipped_ticks"), 0)
         self.latency: list[float] = []
+        self.lateness: list[float] = []
+        self.bus_latency: list[float] = []
+        self.frame_stamp = 0.0  # the bus timestamp of the frame being accepted
         self.periods: list[float] = []
         self._previous_first: float | None = None
         self._previous_index = -1
@@ -163,7 +171,7 @@ class TrialRun:
     def _open(self, counter: int, state: JointState, now: float, index: int) -> None:
         if self.last_counter is not None:
             self.counts["lost_ticks"] += max(index - self.last_index - 1, 0)
-        self.open = Tick(counter, index, now, now, {state.joint: state})
+        self.open = Tick(counter, index, now, now, {state.joint: state}, self.frame_stamp)
 
     def close(self) -> Tick:
         """Take the open tick for processing (complete or not)."""
@@ -187,6 +195,8 @@ class TrialRun:
             self.torque[i], self.phase[i] = torque, phase
         self.counts["ticks"] += 1
         self.latency.append(sent_at - tick.last)
+        if tick.on_bus > 0:
+            self.bus_latency.append(time.time() - tick.on_bus)
         if self._previous_first is not None and tick.index == self._previous_index + 1:
             self.periods.append(tick.first - self._previous_first)
         self._previous_first, self._previous_index = tick.first, tick.index
@@ -225,7 +235,8 @@ class TrialRun:
         out: dict[str, Any] = dict(self.counts)
         jitter = np.abs(np.asarray(self.periods) - self.period)
         for name, values in (("latency_ms", self.latency), ("period_ms", self.periods),
-                             ("jitter_ms", jitter)):
+                             ("jitter_ms", jitter), ("lateness_ms", self.lateness),
+                             ("bus_latency_ms", self.bus_latency)):
             if len(values):
                 ms = np.asarray(values) * 1e3
                 out[name] = {"p50": round(float(np.percentile(ms, 50)), 3),
@@ -341,6 +352,10 @@ class HostLoop:
         role, joint = route
         if role == "joint_state":
             assert joint is not None
+            run = self.run
+            if run is not None and msg.timestamp > 0:
+                run.frame_stamp = msg.timestamp
+                run.lateness.append(time.time() - msg.timestamp)
             self._joint_state(self.layout.decode_joint_state(msg, joint), now)
         elif role == "device_heartbeat":
             self.last_device_heartbeat = self.clock()

@@ -108,6 +108,10 @@ class FirmwareOptions:
     command_timeout_s: float = 0.1  # no torque command for this long → zero torque, fault
     host_heartbeat_timeout_s: float = 0.5  # no host heartbeat for this long → fault
     faults: FirmwareFaults = field(default_factory=FirmwareFaults)
+    #: SCHED_FIFO priority of the simulated device's process when the host loop is
+    #: isolated (it plays the hardware, whose timing the host's scheduling does not
+    #: move); 0: normal scheduling.
+    rt_priority: int = 80
 
 
 @dataclass(frozen=True)
@@ -277,8 +281,11 @@ _PROBABILITIES = {"drop", "drop_commands", "duplicate", "delay", "error_frames"}
 
 
 def _firmware(value: Any) -> FirmwareOptions:
-    return _dataclass(FirmwareOptions, "simulated_firmware.", value, nested={
+    out = _dataclass(FirmwareOptions, "simulated_firmware.", value, nested={
         "faults": lambda v: _dataclass(FirmwareFaults, "simulated_firmware.faults.", v)})
+    if out.rt_priority > 99:
+        raise _fail("simulated_firmware.rt_priority", "an integer in [0, 99]", out.rt_priority)
+    return out
 
 
 def parse_options(options: dict[str, Any], rate_hz: float) -> CanOptions:

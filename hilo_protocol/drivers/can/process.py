@@ -43,6 +43,9 @@ log = logging.getLogger(__name__)
 
 #: The processes' names (``ps``, ``top``, ``/proc/<pid>/comm``).
 LOOP_PROCESS_NAME, DEVICE_PROCESS_NAME = "hilo-can-loop", "hilo-can-device"
+#: The GIL's switch interval in the loop's process (Python's default 5 ms): a frame that
+#: wakes the loop while another of its threads runs Python waits at most this long.
+GIL_SWITCH_S = 0.0005
 #: The loop process's blocks of samples towards the ring (seconds, at least a period).
 RING_BLOCK_S = 0.05
 #: How long the orphaned device waits for the host to go before it stops itself.
@@ -152,6 +155,7 @@ def loop_main(conn: Any, sock: Any, ring_path: str, ring_capacity: int,
               context: DeviceContext, options: CanOptions) -> None:
     """The host loop's process (a ``spawn`` target)."""
     report = _rt(options)  # first: every thread started from here on inherits it
+    sys.setswitchinterval(GIL_SWITCH_S)
     name_process(LOOP_PROCESS_NAME)
     _logging("loop")
     from hilo_protocol.drivers.can.driver import CanExoskeleton
@@ -174,7 +178,8 @@ def loop_main(conn: Any, sock: Any, ring_path: str, ring_capacity: int,
 # -- the simulated device's process ----------------------------------------------------------
 def device_main(conn: Any, sock: Any, context: DeviceContext, options: CanOptions) -> None:
     """The simulated firmware as a node of its own (a ``spawn`` target)."""
-    report = _rt(options)  # real-time firmware, as on the device
+    # real-time firmware, as on the device, whatever the host loop's own scheduling
+    report = apply_realtime(options.simulated_firmware.rt_priority, None, lock=True)
     name_process(DEVICE_PROCESS_NAME)
     _logging("firmware")
     from hilo_protocol.drivers.can.firmware import SimulatedFirmware

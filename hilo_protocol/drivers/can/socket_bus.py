@@ -18,8 +18,9 @@ from typing import Any
 
 import can
 
-#: One frame: id, flags, dlc, data (up to CAN FD's 64 bytes).
-FRAME = struct.Struct("<IBB64s")
+#: One frame: the time it went on the bus (``time.time()``, as an interface's hardware
+#: timestamp), id, flags, dlc, data (up to CAN FD's 64 bytes).
+FRAME = struct.Struct("<dIBB64s")
 _EXTENDED, _ERROR, _REMOTE, _FD = 1, 2, 4, 8
 
 
@@ -32,13 +33,13 @@ def encode(msg: can.Message) -> bytes:
     """A frame as one packet."""
     flags = ((_EXTENDED if msg.is_extended_id else 0) | (_ERROR if msg.is_error_frame else 0)
              | (_REMOTE if msg.is_remote_frame else 0) | (_FD if msg.is_fd else 0))
-    return FRAME.pack(msg.arbitration_id, flags, msg.dlc, bytes(msg.data))
+    return FRAME.pack(time.time(), msg.arbitration_id, flags, msg.dlc, bytes(msg.data))
 
 
 def decode(packet: bytes) -> can.Message:
-    """A packet as a frame (timestamped on arrival)."""
-    fid, flags, dlc, data = FRAME.unpack(packet)
-    return can.Message(timestamp=time.time(), arbitration_id=fid,
+    """A packet as a frame, timestamped when it went on the bus."""
+    stamp, fid, flags, dlc, data = FRAME.unpack(packet)
+    return can.Message(timestamp=stamp, arbitration_id=fid,
                        is_extended_id=bool(flags & _EXTENDED),
                        is_error_frame=bool(flags & _ERROR), is_remote_frame=bool(flags & _REMOTE),
                        is_fd=bool(flags & _FD), dlc=dlc, data=data[:dlc])
