@@ -13,13 +13,14 @@ the feedback page with one headless client reading its event stream, and MCAP re
 and with normal scheduling (``rt_priority=0``); the simulated device keeps SCHED_FIFO
 in both (it plays the hardware). Its ``--seconds`` are spread over the day's 20 trials;
 a session a fault ends is rerun, as a lab would, until the day completes. From the
-journal (every trial's diagnostics), as p50 (median trial) / p99 (worst trial) / max:
+journal (every trial's diagnostics), as p50 (median trial) / p99 (median trial) / p99
+(worst trial) / max:
 
 * lateness — a joint-state frame on the bus → the loop has it;
 * sensor→command latency — a sample's first joint-state frame on the bus → its torque
   commands sent (and, at the host, its last frame received → commands sent);
 * missed deadlines (commands later than one period), samples dropped on their way to
-  the engine, and watchdog/timeout trips (aborted trials, device faults).
+  the engine, and watchdog/timeout trips (the sessions a fault ended, by fault kind).
 
 Beside them, the machine's own floor measured in the same run under the same load: a
 bare paced 100 Hz loop in a process of its own, with and without SCHED_FIFO.
@@ -279,7 +280,7 @@ def feedback_client(stderr_lines: list[str], stop: threading.Event, counts: dict
 
 
 #: Sessions a side at most (each device fault ends one; the next resumes the day).
-MAX_RERUNS = 25
+MAX_RERUNS = 20
 
 
 def session_run(priority: int, seconds: float, rate: float) -> dict[str, Any]:
@@ -323,17 +324,19 @@ def session_run(priority: int, seconds: float, rate: float) -> dict[str, Any]:
             if journal.exists() else []
     trials = [e for e in events if e["event"] in ("trial_completed", "trial_aborted")]
     notices = [e for e in events if e["event"] == "realtime_refused"]
-    return {"code": code, "wall": wall, "trials": trials, "notices": notices, "runs": runs,
-            "feedback_events": feedback, "trial_s": trial_s, "stderr": tail}
+    interrupted = [e["reason"] for e in events if e["event"] == "session_interrupted"]
+    return {"interrupted": interrupted, "code": code, "wall": wall, "trials": trials,
+            "notices": notices, "runs": runs, "feedback_events": feedback, "trial_s": trial_s,
+            "stderr": tail}
 
 
-def _across(trials: list[dict[str, Any]], key: str) -> tuple[float, float, float]:
-    """p50 of the median trial, p99 of the worst, max of all (ms)."""
+def _across(trials: list[dict[str, Any]], key: str) -> tuple[float, ...]:
+    """p50 of the median trial, p99 of the median trial and of the worst, max of all (ms)."""
     d = [t["diagnostics"][key] for t in trials if key in t.get("diagnostics", {})]
     if not d:
-        return (float("nan"),) * 3  # type: ignore[return-value]
-    return (float(np.median([x["p50"] for x in d])), max(x["p99"] for x in d),
-            max(x["max"] for x in d))
+        return (float("nan"),) * 4
+    return (float(np.median([x["p50"] for x in d])), float(np.median([x["p99"] for x in d])),
+            max(x["p99"] for x in d), max(x["max"] for x in d))
 
 
 def session_mode(args: argparse.Namespace, load: Any) -> None:
@@ -351,43 +354,46 @@ def session_mode(args: argparse.Namespace, load: Any) -> None:
             print(f"  the day, {name} ...", flush=True)
             results[name] = (base, session_run(priority, args.seconds, args.rate))
     print()
-    header = f"{'':44s}" + "".join(f"{n:>30s}" for n, _ in sides)
-    print(header)
+    width = 34
+    print(f"{'':46s}" + "".join(f"{n:>{width}s}" for n, _ in sides))
 
     def row(label: str, values: list[str]) -> None:
-        print(f"{label:44s}" + "".join(f"{v:>30s}" for v in values))
+        print(f"{label:46s}" + "".join(f"{v:>{width}s}" for v in values))
 
-    def fmt(t: tuple[float, float, float]) -> str:
-        return f"{t[0]:.3f} / {t[1]:.3f} / {t[2]:.3f}"
+    def fmt(t: tuple[float, ...]) -> str:
+        return " / ".join(f"{x:.3f}" for x in t)
 
     runs = [results[n][1] for n, _ in sides]
     trials = [r["trials"] for r in runs]
+
+    def total(ts: list[dict[str, Any]], key: str) -> str:
+        return str(sum(t.get("diagnostics", {}).get(key, 0) for t in ts))
+
     row("sessions to complete the day", [f"{r['runs']}" + ("" if r["code"] == 0 else
                                          f" (exit {r['code']})") for r in runs])
-    row("trials (completed / aborted by a fault)", [
+    row("trials (completed / aborted)", [
         f"{sum(t['event'] == 'trial_completed' for t in ts)} / "
         f"{sum(t['event'] == 'trial_aborted' for t in ts)}" for ts in trials])
-    row("samples", [str(sum(t.get("diagnostics", {}).get("ticks", 0) for t in ts))
-                    for ts in trials])
-    print("(ms: p50 median trial / p99 worst trial / max)")
-    row("lateness: frame on bus → loop has it", [fmt(_across(ts, "lateness_ms"))
-                                                  for ts in trials])
-    row("sensor→command: first frame on bus → sent", [fmt(_across(ts, "bus_latency_ms"))
-                                                      for ts in trials])
-    row("sensor→command at host: last frame → sent", [fmt(_across(ts, "latency_ms"))
-                                                      for ts in trials])
-    row("device period jitter (firmware pacing)", [fmt(_across(ts, "jitter_ms"))
-                                                   for ts in trials])
-    row("bare paced loop lateness (the floor)", [fmt(results[n][0]) for n, _ in sides])
-    row("missed deadlines", [str(sum(t.get("diagnostics", {}).get("missed_deadlines", 0)
-                                     for t in ts)) for ts in trials])
-    row("samples dropped before the engine", [
-        str(sum(t.get("diagnostics", {}).get("dropped_samples", 0) for t in ts))
-        for ts in trials])
-    faults = [[t["diagnostics"]["fault"]["kind"] for t in ts
-               if "fault" in t.get("diagnostics", {})] for ts in trials]
-    row("watchdog and timeout trips", [str(len(f)) + (f" ({', '.join(f)})" if f else "")
-                                       for f in faults])
+    row("samples processed by the loop", [total(ts, "ticks") for ts in trials])
+    print("(ms: p50 median trial / p99 median trial / p99 worst trial / max)")
+    for label, key in (("lateness: frame on bus → loop has it", "lateness_ms"),
+                       ("sensor→command: first frame on bus → sent", "bus_latency_ms"),
+                       ("  at the host: last frame received → sent", "latency_ms"),
+                       ("period jitter at the host", "jitter_ms")):
+        row(label, [fmt(_across(ts, key)) for ts in trials])
+    row("bare paced loop lateness (p50/p99/max)", [fmt(results[n][0]) for n, _ in sides])
+    row("missed deadlines", [total(ts, "missed_deadlines") for ts in trials])
+    row("samples dropped before the engine", [total(ts, "dropped_samples") for ts in trials])
+    for r in runs:
+        kinds: dict[str, int] = {}
+        for reason in r["interrupted"]:
+            kind = reason.removeprefix("device fault: ").split(":")[0]
+            kinds[kind] = kinds.get(kind, 0) + 1
+        r["trips"] = f"{sum(kinds.values())}" + "".join(
+            f" {k}×{v}" for k, v in sorted(kinds.items()))
+    row("watchdog and timeout trips (sessions ended)", [r["trips"] for r in runs])
+    row("scheduling (journaled with the trials)", [", ".join(sorted({
+        str(t.get("diagnostics", {}).get("scheduling")) for t in ts})) for ts in trials])
     row("realtime_refused journaled", [str(len(r["notices"])) for r in runs])
     row("feedback events read by the client", [str(r["feedback_events"]) for r in runs])
     row("wall time of the day, all sessions (s)", [f"{r['wall']:.0f}" for r in runs])
