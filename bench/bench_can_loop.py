@@ -75,6 +75,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hilo_protocol.drivers.can.driver import CanExoskeleton
+from hilo_protocol.drivers.safety import FaultKind
 from tests.can_helpers import can_context, command
 
 
@@ -387,13 +388,15 @@ def session_mode(args: argparse.Namespace, load: Any) -> None:
     for r in runs:
         kinds: dict[str, int] = {}
         for reason in r["interrupted"]:
-            kind = reason.removeprefix("device fault: ").split(":")[0]
+            found = [k for k in FaultKind if re.search(rf"\b{k.value}\b", reason)]
+            kind = min(found, key=lambda k: reason.index(k.value)).value if found else reason
             kinds[kind] = kinds.get(kind, 0) + 1
         r["trips"] = f"{sum(kinds.values())}" + "".join(
             f" {k}×{v}" for k, v in sorted(kinds.items()))
     row("watchdog and timeout trips (sessions ended)", [r["trips"] for r in runs])
     row("scheduling (journaled with the trials)", [", ".join(sorted({
-        str(t.get("diagnostics", {}).get("scheduling")) for t in ts})) for ts in trials])
+        str(t["diagnostics"]["scheduling"]) for t in ts
+        if "scheduling" in t.get("diagnostics", {})})) for ts in trials])
     row("realtime_refused journaled", [str(len(r["notices"])) for r in runs])
     row("feedback events read by the client", [str(r["feedback_events"]) for r in runs])
     row("wall time of the day, all sessions (s)", [f"{r['wall']:.0f}" for r in runs])

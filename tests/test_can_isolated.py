@@ -32,6 +32,7 @@ from hilo_protocol.drivers.can.ring import SampleRing
 from hilo_protocol.drivers.safety import FaultKind
 from hilo_protocol.engine.operator import AutoOperator, Command
 from hilo_protocol.engine.session import run_session
+from hilo_protocol.errors import UserError
 from hilo_protocol.storage.journal import read_journal
 from tests.can_helpers import can_context, command
 
@@ -130,6 +131,28 @@ def test_a_trial_runs_in_the_loops_own_real_time_process(caplog: pytest.LogCaptu
     finally:
         driver.close()
     assert not alive(pid)
+
+
+def test_the_loops_own_process_is_for_real_time() -> None:
+    ctx = can_context(isolation="process")  # lock-step: its timeouts in device periods
+    with pytest.raises(UserError, match="isolation: process is for real time"):
+        CanExoskeleton.create(ctx)
+    in_thread = CanExoskeleton.create(can_context())  # auto: a thread in lock-step
+    try:
+        assert isinstance(in_thread, CanExoskeleton)
+    finally:
+        in_thread.close()
+
+
+def test_ctrl_c_to_the_process_group_leaves_the_loop_to_the_engine() -> None:
+    driver = IsolatedCan(can_context(realtime=True, patient=True))
+    try:
+        os.kill(driver.loop_pid, signal.SIGINT)  # as a terminal's Ctrl-C reaches it
+        os.kill(driver.firmware.pid, signal.SIGTERM)  # type: ignore[union-attr]
+        driver.start_day(1, None)
+        assert driver.run_trial(command(0.5)).completed and not driver.faulted
+    finally:
+        driver.close()
 
 
 def test_without_real_time_scheduling_it_runs_anyway_and_says_so_once(

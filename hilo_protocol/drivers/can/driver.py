@@ -36,7 +36,7 @@ from hilo_protocol.drivers.can.control import HostController
 from hilo_protocol.drivers.can.firmware import SimulatedFirmware
 from hilo_protocol.drivers.can.layout import Layout
 from hilo_protocol.drivers.can.loop import HostLoop, TrialRun
-from hilo_protocol.drivers.can.options import CanOptions, parse_options
+from hilo_protocol.drivers.can.options import CanOptions, Isolation, parse_options
 from hilo_protocol.drivers.safety import Fault, FaultKind, SafetyState
 from hilo_protocol.errors import DeviceFault, UserError
 
@@ -84,6 +84,10 @@ class CanExoskeleton(DeviceDriver):
                             f"got {rate_hz:g}")
         parsed = parse_options(options, rate_hz)
         Layout(parsed, limits)
+        if parsed.isolation == Isolation.process and parsed.lockstep(realtime):
+            raise UserError("device.options.isolation: process is for real time "
+                            "(realtime=true or pacing: realtime); in lock-step the loop runs "
+                            "as a thread, its timeouts in device periods (docs/can.md §10)")
         if not parsed.simulated_firmware.enabled and not realtime:
             raise UserError("device.options.simulated_firmware.enabled is false (real "
                             "hardware): run with realtime=true, so trials and breaks take "

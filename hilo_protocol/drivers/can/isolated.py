@@ -58,6 +58,10 @@ log = logging.getLogger(__name__)
 START_TIMEOUT_S = 120.0
 #: How often the engine's side looks at the ring during a trial.
 POLL_S = 0.02
+#: Real time: no sample from the loop's process for this many ``loop_timeout_s`` (at
+#: least ``STALL_MIN_S``) during a trial is a ``loop_stalled`` fault on the engine's side
+#: (the loop's own watchdog cannot report a process that was stopped).
+STALL_LOOPS, STALL_MIN_S = 20, 2.0
 #: Longest the engine's side waits for the loop's process to end a trial it aborted.
 ABORT_WAIT_S = 5.0
 
@@ -271,6 +275,10 @@ class IsolatedCan(DeviceDriver):
         dropped_before = self.ring.dropped
         block_n = max(round(self.options.block_s * ctx.rate_hz), 1)
         self._post("run_trial", command)
+        # real time: a loop process that stopped (not ended) is a stall, in wall time
+        stall_s = 0.0 if self.options.lockstep(ctx.realtime) else max(
+            STALL_LOOPS * ctx.limits.loop_timeout_s, STALL_MIN_S)
+        heard = time.monotonic()
         pending: list[SampleBlock] = []
         result: Any = None
         try:
@@ -289,6 +297,12 @@ class IsolatedCan(DeviceDriver):
                 block = self.ring.take()
                 if block is not None:
                     pending.append(block)
+                    heard = time.monotonic()
+                elif result is None and stall_s and time.monotonic() - heard > stall_s:
+                    self.safety.trip(Fault(FaultKind.loop_stalled, "the host loop's process "
+                                           f"(pid {self.loop_pid}) sent no sample for "
+                                           f"{time.monotonic() - heard:.1f} s", "watchdog"))
+                    raise TrialAborted(str(self.safety.fault))
                 if pending and (result is not None
                                 or sum(len(b) for b in pending) >= block_n):
                     block, pending = SampleBlock.concatenate(pending), []

@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import os
 import queue
+import signal
 import sys
 import threading
 import time
@@ -55,6 +56,13 @@ ORPHAN_GRACE_S = 10.0
 def fault_from_dict(d: dict[str, Any]) -> Fault:
     """A :class:`Fault` back from :meth:`Fault.to_dict`."""
     return Fault(FaultKind(d["kind"]), d["message"], d.get("source", "host"))
+
+
+def _follow_the_engine() -> None:
+    """Ctrl-C and SIGTERM reach the whole process group: the engine stops the session
+    safely and closes us; we never stop on our own (the pipe's end is the engine's death)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def _logging(name: str) -> None:
@@ -157,6 +165,7 @@ def loop_main(conn: Any, sock: Any, ring_path: str, ring_capacity: int,
     report = _rt(options)  # first: every thread started from here on inherits it
     sys.setswitchinterval(GIL_SWITCH_S)
     name_process(LOOP_PROCESS_NAME)
+    _follow_the_engine()
     _logging("loop")
     from hilo_protocol.drivers.can.driver import CanExoskeleton
     from hilo_protocol.drivers.can.ring import SampleRing
@@ -181,6 +190,7 @@ def device_main(conn: Any, sock: Any, context: DeviceContext, options: CanOption
     # real-time firmware, as on the device, whatever the host loop's own scheduling
     report = apply_realtime(options.simulated_firmware.rt_priority, None, lock=True)
     name_process(DEVICE_PROCESS_NAME)
+    _follow_the_engine()
     _logging("firmware")
     from hilo_protocol.drivers.can.firmware import SimulatedFirmware
     from hilo_protocol.drivers.can.layout import Layout
