@@ -35,6 +35,7 @@ from hilo_protocol.engine.session import run_session
 from hilo_protocol.errors import UserError
 from hilo_protocol.storage.journal import read_journal
 from tests.can_helpers import can_context, command
+from tests.conftest import CLI
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -238,6 +239,7 @@ ENGINE = """
 import sys, time
 sys.path.insert(0, {root!r})
 from tests.can_helpers import can_context, command
+from tests.conftest import CLI
 from hilo_protocol.drivers.can.isolated import IsolatedCan
 
 if __name__ == "__main__":
@@ -275,3 +277,50 @@ def test_killing_the_engine_makes_the_loop_command_the_safe_state(tmp_path: Path
     assert "simulated firmware disabled by the host" in err, err[-3000:]
     assert "latched fault" not in err  # the host's safe state came first, not a timeout
     assert not alive(loop_pid) and not alive(device_pid)
+
+
+def children_named(parent: int, name: str) -> list[int]:
+    """Processes of ``parent`` whose /proc comm is ``name``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            comm_, rest = stat[stat.index("(") + 1:stat.rindex(")")], stat[stat.rindex(")") + 2:]
+            if comm_ == name and int(rest.split()[1]) == parent:
+                found.append(int(entry.name))
+    return found
+
+
+SHORT_REALTIME = ["+participant=S1", "device=exo_h3", "realtime=true", "protocol=quick",
+                  "console=plain", "protocol.familiarisation.duration_s=3",
+                  "protocol.familiarisation.break_after_s=1", "protocol.optimisation.break_s=1",
+                  *(f"protocol.{p}.{k}" for p in ("optimisation", "validation", "final")
+                    for k in ("trial_s=3", "discard_s=1"))]
+
+
+@pytest.mark.slow
+def test_a_session_whose_loop_process_is_killed_stops_safely_and_resumes(cli: CLI) -> None:
+    proc = cli.popen(*SHORT_REALTIME)
+    try:
+        journal = cli.participant("S1", "quick") / "journal.jsonl"
+        wait_for(lambda: journal.exists() and "trial_started" in journal.read_text(),
+                 "the first trial", timeout=300)
+        loops = children_named(proc.pid, LOOP_PROCESS_NAME)
+        assert len(loops) == 1
+        os.kill(loops[0], signal.SIGKILL)
+        _out, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 3, err[-3000:]  # a device fault, the device safe
+    events = read_journal(journal).events
+    assert events[-1]["event"] == "session_interrupted" and "loop_crashed" in events[-1]["reason"]
+    run = cli.run(*SHORT_REALTIME, timeout=900)  # the rerun resumes the day
+    assert run.returncode == 0, run.stderr[-3000:]
+    events = read_journal(journal).events
+    assert events[-1]["event"] == "session_ended"
+    assert sum(e["event"] == "trial_completed" for e in events) == 20
