@@ -124,6 +124,7 @@ def test_a_recording_that_fills_the_disk_stops_safely_and_resumes(
     events = read_journal(folder / "journal.jsonl").events
     kinds = [e["event"] for e in events]
     assert "day_completed" not in kinds and "trial_completed" in kinds
+    assert "observer_failed" not in kinds  # a full disk is a storage error, said once
     stops = [e for e in events if e["event"] in ("trial_aborted", "session_interrupted")]
     assert stops and all(e["reason"].startswith("storage: cannot write ") for e in stops)
     assert "driver_error" not in (folder / "journal.jsonl").read_text()
@@ -323,7 +324,7 @@ def test_a_recorder_on_a_full_disk_raises_once_and_keeps_what_it_wrote(
     where = mount_tmpfs(tmp_path / "fs", "256k")
     recorder = Recorder(where / "d1-session01.mcap", config_yaml="participant: {id: S1}\n",
                         plan=PLAN, participant="S1", study="quick", day=1,
-                        sample_encoding="numbers", compression="none")
+                        compression="none")
     recorder.on_event({"seq": 1, "event": "trial_started", "step": STEPS[0].id, "attempt": 1})
     block = make_samples(1, 20.0, np.array([[100.0, 100.0], [0.0, 0.0]]))
     with pytest.raises(StorageError, match=r"d1-session01\.mcap: no space left on device"):
@@ -333,7 +334,7 @@ def test_a_recorder_on_a_full_disk_raises_once_and_keeps_what_it_wrote(
     recorder.on_event({"seq": 2, "event": "trial_aborted", "step": STEPS[0].id})
     recorder.close()
     topics = {m.topic for m in Recording(recorder.path).messages()}
-    assert {"/config", "/plan", "/joints"} <= topics
+    assert {"/config", "/plan", "/joint_samples"} <= topics
 
 
 def test_lock_discard_leaves_the_lock_file_as_found(tmp_path: Path) -> None:
