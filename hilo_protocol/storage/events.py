@@ -18,6 +18,8 @@ class EventName(StrEnum):
 
     #: A process starts running a day.
     session_started = "session_started"
+    #: The CAN host loop's own process was refused real-time scheduling (once a session).
+    realtime_refused = "realtime_refused"
     #: Resumed with ``accept_config_change=true`` despite drift.
     config_change_accepted = "config_change_accepted"
     #: ``optimizer.state`` did not match the journal; the optimiser was rebuilt from it.
