@@ -276,7 +276,12 @@ class HostLoop:
         self.last_heartbeat_sent = 0.0
         self.last_heartbeat_device = 0.0  # lock-step: device time of the last one sent
         self.heartbeat_counter = 0
-        self.last_device_heartbeat = self.clock()
+        #: Lock-step: ticks the device has answered. The device's heartbeat is timed on
+        #: them, not on :attr:`clock`: a request asked again (a lost or slow frame) is a
+        #: period of the host's device time but not one the device ticked, and its
+        #: heartbeat comes every so many of its own ticks.
+        self.ticks_answered = 0
+        self.last_device_heartbeat = self._heartbeat_clock()
         self.device_state = "unknown"  # from the device heartbeat: disabled, enabled, ...
         self.device_state_at = 0.0
         self.device_heard = threading.Event()
@@ -358,7 +363,7 @@ class HostLoop:
                 run.lateness.append(time.time() - msg.timestamp)
             self._joint_state(self.layout.decode_joint_state(msg, joint), now)
         elif role == "device_heartbeat":
-            self.last_device_heartbeat = self.clock()
+            self.last_device_heartbeat = self._heartbeat_clock()
             state = self.layout.codecs["device_heartbeat"].decode(msg.data)  # type: ignore[union-attr]
             self.device_state = DEVICE_STATES.get(int(state.get("state", 0)), "unknown")
             self.device_state_at = now
@@ -410,6 +415,7 @@ class HostLoop:
     # -- one sample -----------------------------------------------------------------------
     def process(self, run: TrialRun, tick: Tick) -> None:
         """Controller and torque commands for one tick; the last tick ends the trial."""
+        self.ticks_answered += 1
         if tick.index < run.n:
             self._command(run, tick)
         if tick.index >= run.n - 1:
@@ -469,12 +475,13 @@ class HostLoop:
                                 else "faulted"]
             self.driver.send_frame(self.layout.frame("host_heartbeat", state=state,
                                                      counter=self.heartbeat_counter))
+        heartbeat_now = self._heartbeat_clock()
         if (self.layout.codecs["device_heartbeat"] is not None and self.device_heard.is_set()
-                and device_now - self.last_device_heartbeat > o.heartbeat_timeout_s
+                and heartbeat_now - self.last_device_heartbeat > o.heartbeat_timeout_s
                 and self.driver.safety.state == SafetyState.armed):
             self.driver.safety.trip(Fault(FaultKind.heartbeat_timeout,
                                           f"no device heartbeat for "
-                                          f"{device_now - self.last_device_heartbeat:.3f} s"
+                                          f"{heartbeat_now - self.last_device_heartbeat:.3f} s"
                                           f"{self._unit}", "host"))
         run = self.run
         if run is None or run.finished.is_set():
@@ -502,6 +509,11 @@ class HostLoop:
                 f"{self._unit} (> {timeout} s)", "host"))
         if self.driver.safety.state != SafetyState.armed:
             run.finish(False)
+
+    def _heartbeat_clock(self) -> float:
+        """The clock of the device-heartbeat timeout: wall time, or in lock-step the ticks
+        the device answered (a silent device is the joint-state timeout's, on :attr:`clock`)."""
+        return self.ticks_answered * self.period if self.lockstep else self.clock()
 
     @property
     def _wait(self) -> float:
