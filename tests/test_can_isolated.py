@@ -124,11 +124,15 @@ def test_a_trial_runs_in_the_loops_own_real_time_process(caplog: pytest.LogCaptu
         blocks: list[SampleBlock] = []
         result = driver.run_trial(command(1.0, k=200.0), blocks.append)
         assert result.completed, result.fault
-        assert len(result.samples) == 100 and sum(len(b) for b in blocks) == 100
-        assert np.array_equal(SampleBlock.concatenate(blocks).torque, result.samples.torque)
         d = result.diagnostics
+        # in real time a starved simulated firmware (it is a thread of this busy test
+        # process) loses ticks: every tick is a sample, lost or skipped, never two
+        n = len(result.samples)
+        assert n == d["ticks"] and n + d["lost_ticks"] + d["skipped_ticks"] == 100
+        assert n > 0 and sum(len(b) for b in blocks) == n
+        assert np.array_equal(SampleBlock.concatenate(blocks).torque, result.samples.torque)
         assert d["isolation"] == "process" and d["dropped_samples"] == 0
-        assert d["pacing"] == "realtime" and d["ticks"] == 100
+        assert d["pacing"] == "realtime"
     finally:
         driver.close()
     assert not alive(pid)

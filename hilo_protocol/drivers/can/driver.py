@@ -364,9 +364,10 @@ class CanExoskeleton(DeviceDriver):
         self._shutdown()
 
     def _shutdown(self) -> None:
-        self.loop.stop()
+        # the watchdog first: a loop thread stopped under its eyes is no loop_crashed fault
         if self.watchdog is not None:
             self.watchdog.stop()
+        self.loop.stop()
         if self.firmware is not None:
             self.firmware.stop()
         for bus in (self.bus, self._firmware_bus):
