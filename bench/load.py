@@ -6,8 +6,10 @@ lock-step does not care about the machine's speed, and by bench/bench_can_loop.p
     python bench/load.py                       # 2 × os.cpu_count() workers, at most 1 h
     python bench/load.py --workers 4 --seconds 600
 
-It is bounded three ways: each worker ends after ``--seconds``; each worker ends when
-its parent does (even after a kill -9 of the parent); SIGTERM/SIGINT end them all. From
+It is bounded four ways: each worker ends after ``--seconds``; each worker ends when
+its parent does (even after a kill -9 of the parent); the generator itself ends, with
+its workers, when the process that started it is gone (a benchmark killed with kill -9
+leaves no load behind); SIGTERM/SIGINT end them all. From
 Python, :func:`saturate` is a context manager that starts and stops it.
 """
 
@@ -57,10 +59,15 @@ def run(workers: int, seconds: float) -> None:
                 p.terminate()
         raise SystemExit(0)
 
+    starter = os.getppid()
     for p in procs:
         p.start()
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    while any(p.is_alive() for p in procs):
+        if os.getppid() != starter:  # whoever started us is gone (even by kill -9)
+            stop()
+        time.sleep(0.2)
     for p in procs:
         p.join()
 

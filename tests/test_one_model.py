@@ -197,9 +197,11 @@ SHORT = ["protocol.familiarisation.duration_s=4", "protocol.optimisation.trial_s
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "known: since the calibrated 'tracking' participant became the default, a CLI first "
-    "generation on exo_h3 differs from sim by up to 6.5 % on one trial (0.34 % before); "
-    "the per-stiffness agreement still holds. Open under issue 13."))
+    "known, open under issue 13: S1's trial at K_knee = 400 differs by 1.8-6.5 %. At "
+    "high stiffness the loop saturates and chatters (B = 10*sqrt(K) through the 8 Hz "
+    "filter): a 1e-6 relative change of the dead band alone moves such a trial's cost "
+    "by 3 % on device=sim, and the bus quantises angles to 1e-4 rad, so no per-trial "
+    "agreement is possible there unless the simulator quantises as the bus does."))
 def test_a_first_generation_is_the_same_on_sim_and_can(cli: CLI) -> None:
     sim = np.array(_first_generation(cli, "sim", *SHORT))
     can = np.array(_first_generation(cli, "exo_h3", *SHORT))
@@ -208,9 +210,11 @@ def test_a_first_generation_is_the_same_on_sim_and_can(cli: CLI) -> None:
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "known: since the calibrated 'tracking' participant became the default, a CLI first "
-    "generation on exo_h3 differs from sim by up to 6.5 % on one trial (0.34 % before); "
-    "the per-stiffness agreement still holds. Open under issue 13."))
+    "known, open under issue 13: S1's trial at K_knee = 400 differs by 1.8-6.5 %. At "
+    "high stiffness the loop saturates and chatters (B = 10*sqrt(K) through the 8 Hz "
+    "filter): a 1e-6 relative change of the dead band alone moves such a trial's cost "
+    "by 3 % on device=sim, and the bus quantises angles to 1e-4 rad, so no per-trial "
+    "agreement is possible there unless the simulator quantises as the bus does."))
 def test_a_first_generation_of_a_quick_day_is_the_same_on_sim_and_can(cli: CLI) -> None:
     sim = np.array(_first_generation(cli, "sim"))
     can = np.array(_first_generation(cli, "exo_h3"))
