@@ -34,7 +34,7 @@ from hilo_protocol.engine.operator import AutoOperator, Command
 from hilo_protocol.engine.session import run_session
 from hilo_protocol.errors import UserError
 from hilo_protocol.storage.journal import read_journal
-from tests.can_helpers import can_context, command
+from tests.can_helpers import PATIENT_LIMITS, can_context, command
 from tests.conftest import CLI
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -187,20 +187,29 @@ class StopAtOnce(AutoOperator):
         return Command.stop
 
 
-@pytest.mark.slow  # under CI's saturating load it once journaled no realtime_refused
-# (the loop, refused real time, also stalled past loop_timeout_s): not understood yet
+@pytest.mark.slow  # under a saturating load it fails about 1 run in 7, patient timeouts
+# or not: the journal then holds no realtime_refused, and the driver logged no refusal
+# (its loop, refused real time, stalled > 0.5 s): not understood yet
 def test_the_session_journals_a_refused_real_time_scheduling_once(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(IsolatedCan, "loop_target", staticmethod(refusing_loop_main))
+    # In real time without real-time scheduling, a saturated machine (CI) can stall the
+    # loop or the device past the shipped 0.1-0.5 s wall-clock timeouts before the
+    # session has journaled anything; patient timeouts keep this about the notice.
+    patient = [f"device.limits.{k}={v}" for k, v in PATIENT_LIMITS.items()]
+    patient += ["device.options.heartbeat_timeout_s=5", "device.options.connect_timeout_s=30",
+                "device.options.simulated_firmware.host_heartbeat_timeout_s=5",
+                "device.options.simulated_firmware.command_timeout_s=1"]
     register_shipped_groups()
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("config", overrides=["+participant=S1", "protocol=quick",
                                            "device=exo_h3", "realtime=true",
-                                           f"data_dir={tmp_path}", "console=plain"])
+                                           f"data_dir={tmp_path}", "console=plain",
+                                           *patient])
     run_session(validate(cfg, []), operator=StopAtOnce())
     events = [e["event"] for e in read_journal(tmp_path / "quick" / "S1" /
                                                 "journal.jsonl").events]
-    assert events.count("realtime_refused") == 1
+    assert events.count("realtime_refused") == 1, events
     assert events.index("realtime_refused") == events.index("session_started") + 1
 
 
@@ -244,7 +253,7 @@ def test_killing_the_loops_process_is_a_fault_the_device_meets_and_the_day_resum
 ENGINE = """
 import sys, time
 sys.path.insert(0, {root!r})
-from tests.can_helpers import can_context, command
+from tests.can_helpers import PATIENT_LIMITS, can_context, command
 from tests.conftest import CLI
 from hilo_protocol.drivers.can.isolated import IsolatedCan
 
