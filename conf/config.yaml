@@ -38,6 +38,13 @@ feedback:
   leg: trained           # trained | left | right: the leg drawn and scored
   show_score: true       # show the performance score (time inside the dead band, %)
   rate_hz: 30            # updates a second sent to the page
+# The session on Lab Streaming Layer, for LabRecorder beside EMG, motion capture, ...
+# (docs/lsl.md; needs pip install "hilo-protocol[lsl]"):
+#   hilo-protocol +participant=S1 realtime=true lsl.enabled=true lsl.samples=true
+lsl:
+  enabled: false         # a marker stream of every journal event
+  samples: false         # and a stream of the joint samples at the device rate
+  wait_s: 0              # at start, wait up to this long for a recorder on each stream
 
 hydra:
   run:

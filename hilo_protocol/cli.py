@@ -174,6 +174,8 @@ def check_extras(app: AppConfig) -> None:
     needs = _OPTIMIZER_EXTRAS.get(app.optimizer.name)
     if needs is not None:
         require_extra(needs[0], f"optimizer={app.optimizer.name}", modules=needs[1])
+    if app.lsl.enabled and app.mode == "run":
+        require_extra("lsl", "lsl.enabled=true")
 
 
 #: Optimisers that need an extra: name → (extra, modules).
@@ -439,7 +441,7 @@ def schema_overrides(argv: list[str]) -> list[str]:
         key, sep, _value = arg.partition("=")
         parts = key.split(".")
         if not sep or arg.startswith(("+", "~", "-")) or len(parts) < 2 \
-                or parts[0] not in GROUPS:
+                or (parts[0] not in GROUPS and parts[0] not in SECTIONS):
             out.append(arg)
             continue
         node: Any = typing.get_type_hints(AppConfig)[parts[0]]
@@ -455,6 +457,8 @@ def schema_overrides(argv: list[str]) -> list[str]:
     return out
 
 
+#: Sections of conf/config.yaml that are not groups, checked against the schema like them.
+SECTIONS = ("feedback", "lsl")
 #: Config groups and where their options live besides the config folders.
 GROUPS = {"participant": None, "path": None, "controller": None, "cost": None,
           "optimizer": None, "protocol": protocols_dir, "device": devices_dir}

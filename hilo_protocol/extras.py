@@ -6,6 +6,7 @@ Hydra's joblib launcher). The rest is opt-in:
     pip install "hilo-protocol[analysis]"   # hilo-analyse: figures and statistics
     pip install "hilo-protocol[rehearse]"   # hilo-rehearse and optimizer=tpe (Optuna)
     pip install "hilo-protocol[slurm]"      # hydra/launcher=slurm (submitit)
+    pip install "hilo-protocol[lsl]"        # lsl.enabled=true: Lab Streaming Layer (pylsl)
 
 A command whose extra is missing raises :class:`MissingExtra` (a :class:`UserError`):
 the CLIs print its one line and exit with code 2, before anything is written.
@@ -22,6 +23,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "analysis": ("pandas", "matplotlib", "scipy", "pingouin"),
     "rehearse": ("scipy", "optuna"),
     "slurm": ("hydra_plugins.hydra_submitit_launcher",),
+    "lsl": ("pylsl",),
 }
 
 
@@ -44,7 +46,7 @@ def missing_modules(modules: tuple[str, ...] | list[str]) -> list[str]:
     for name in modules:
         try:
             importlib.import_module(name)
-        except ImportError:
+        except (ImportError, RuntimeError):  # pylsl: RuntimeError when liblsl is missing
             missing.append(_PACKAGES.get(name, name))
     return missing
 

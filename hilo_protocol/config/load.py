@@ -213,6 +213,8 @@ def check_ranges(app: AppConfig) -> None:
     _require(app.console in ("auto", "rich", "plain"), "console", "'auto', 'rich' or 'plain'",
              app.console)
     _check_feedback(app)
+    _require(_finite(app.lsl.wait_s) and 0 <= app.lsl.wait_s <= MAX_BREAK_S, "lsl.wait_s",
+             f"between 0 (do not wait for a recorder) and {MAX_BREAK_S:g} s", app.lsl.wait_s)
     _require(p.untrained_stiffness <= d.limits.max_stiffness, "participant.untrained_stiffness",
              f"≤ device.limits.max_stiffness={d.limits.max_stiffness}", p.untrained_stiffness)
 

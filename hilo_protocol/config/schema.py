@@ -275,6 +275,15 @@ class FeedbackConfig:
 
 
 @dataclass
+class LslConfig:
+    """The session on Lab Streaming Layer for the lab's recorder (docs/lsl.md); off by default."""
+
+    enabled: bool = False  # a marker stream of every journal event
+    samples: bool = False  # and a stream of the joint samples at the device rate
+    wait_s: float = 0.0  # wait this long at start for a recorder on each stream (0: don't)
+
+
+@dataclass
 class AppConfig:
     """The whole composed configuration of one ``hilo-protocol`` run."""
 
@@ -286,6 +295,7 @@ class AppConfig:
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     device: DeviceConfig = field(default_factory=DeviceConfig)
     feedback: FeedbackConfig = field(default_factory=FeedbackConfig)
+    lsl: LslConfig = field(default_factory=LslConfig)
     day: int | str = 1  # a day 1 … protocol.days, or "all": every day in order
     data_dir: str = "data"
     realtime: bool = False

@@ -20,6 +20,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from omegaconf import OmegaConf
 
@@ -64,7 +65,17 @@ from hilo_protocol.storage.folder import ParticipantFolder, remove_made
 from hilo_protocol.storage.journal import Event, Journal, read_journal
 from hilo_protocol.storage.lock import ParticipantLock
 
+if TYPE_CHECKING:
+    from hilo_protocol.lsl import LslStreams
+
 log = logging.getLogger(__name__)
+
+
+def open_lsl_streams(app: AppConfig) -> LslStreams:
+    """The session's LSL outlets (hilo_protocol.lsl; imported only when enabled)."""
+    from hilo_protocol.lsl import open_streams
+
+    return open_streams(app)
 
 
 @dataclass
@@ -306,9 +317,28 @@ class Session:
     owner: SnapshotOwner
     #: Why the optimiser snapshot on disk was rejected (rebuilt from the journal), if it was.
     snapshot_rejected: str | None = None
+    #: The session's LSL outlets (``lsl.enabled=true``), once open.
+    lsl: LslStreams | None = None
 
     def open(self, observers: Sequence[Observer | Subscriber], operator: Operator) -> int:
         """Create the session's files and run it; the exit code."""
+        app = self.prep.app
+        if app.lsl.enabled:  # its outlets (and a wait for their recorder) before any write
+            try:
+                self.lsl = open_lsl_streams(app)
+            except SessionInterrupted as stop:
+                log.warning("stopped (%s) while waiting for an LSL recorder; nothing journaled",
+                            stop.signal_name)
+                return EXIT_INTERRUPTED
+            # told first, so a marker's time is the event's; non-critical: detached on failure
+            observers = [self.lsl, *observers]
+        try:
+            return self._open(observers, operator)
+        finally:
+            if self.lsl is not None:
+                self.lsl.close()
+
+    def _open(self, observers: Sequence[Observer | Subscriber], operator: Operator) -> int:
         app = self.prep.app
         self.prep.folder.create(recordings=app.record)
         journal = Journal(self.prep.folder.journal)
@@ -376,6 +406,8 @@ class Session:
                         path_file=prep.path_file.journal() if prep.path_file else None)
             for event, fields in getattr(driver, "take_notices", list)():
                 engine.emit(EventName(event), **fields)  # e.g. realtime_refused, once
+            if self.lsl is not None:  # how the markers' LSL times map onto the journal's
+                engine.emit(EventName.lsl_clock_mapped, day=app.day, **self.lsl.clock_mapping())
             if self.snapshot_rejected is not None:
                 engine.emit(EventName.optimizer_state_rejected, reason=self.snapshot_rejected)
             if prep.drift:

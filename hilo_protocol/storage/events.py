@@ -24,6 +24,8 @@ class EventName(StrEnum):
     config_change_accepted = "config_change_accepted"
     #: ``optimizer.state`` did not match the journal; the optimiser was rebuilt from it.
     optimizer_state_rejected = "optimizer_state_rejected"
+    #: ``lsl.enabled=true``: the session's LSL streams and the LSL clock beside wall time.
+    lsl_clock_mapped = "lsl_clock_mapped"
     #: The first session of a day: its steps in order.
     day_planned = "day_planned"
     #: The optimiser proposed a generation, before any of it is evaluated.
