@@ -117,7 +117,7 @@ def journal_second(event: dict) -> float:
 
 def test_every_journal_event_is_a_marker_in_order_on_the_journal_clock(
         cli: CLI, lsl_env: dict[str, str]) -> None:
-    run, pid, markers, samples = run_streamed(cli, lsl_env)
+    run, pid, markers, _samples = run_streamed(cli, lsl_env)
     assert run.returncode == 0, run.stderr
     events = read_journal(cli.participant(pid, "quick") / "journal.jsonl").events
     received = [json.loads(m[0]) for m in markers.values]

@@ -342,6 +342,8 @@ class Session:
         app = self.prep.app
         self.prep.folder.create(recordings=app.record)
         journal = Journal(self.prep.folder.journal)
+        if self.lsl is not None:
+            self.lsl.follow(journal)  # its markers take their events' own moments
         try:
             return self._record(journal, observers, operator)
         except SessionInterrupted as stop:  # while the session was being set up or closed

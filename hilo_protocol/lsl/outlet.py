@@ -7,8 +7,8 @@ apart:
 
 - **markers** (type ``Markers``, one string channel, irregular rate): each journal event
   as compact JSON — the journal line without its checksum, so ``seq`` joins a marker to
-  its line — stamped with :func:`pylsl.local_clock` the moment the engine tells the
-  observers, right after the event became durable;
+  its line — stamped on LSL's clock with the moment the journal read the event's
+  ``time`` (:attr:`Journal.last_clock`), pushed once the event is durable;
 - **samples** (``lsl.samples=true``; type ``Exoskeleton``, float32 at the device rate):
   :data:`CHANNELS`, described in the stream's XML header. A trial's sample at trial time
   ``t`` is stamped ``anchor + t``, ``anchor`` being when its first block arrived minus
@@ -37,7 +37,7 @@ from hilo_protocol.drivers.base import JOINTS, LEGS, SampleBlock
 from hilo_protocol.engine.plan import Step
 from hilo_protocol.recording.schemas import QUANTITIES
 from hilo_protocol.storage.events import EventName
-from hilo_protocol.storage.journal import Event
+from hilo_protocol.storage.journal import Event, Journal
 
 log = logging.getLogger(__name__)
 
@@ -132,6 +132,23 @@ class LslStreams:
             self.samples = self._outlet(study, participant, "samples", SAMPLES_TYPE,
                                         len(CHANNELS), app.device.rate_hz, pylsl.cf_float32)
         self._anchors: dict[str, float] = {}  # step id → LSL time of the trial's time 0
+        self._journal: Journal | None = None
+        before = pylsl.local_clock()
+        mono = time.monotonic()
+        #: LSL time − time.monotonic() (the same clock on Linux: ≈ 0)
+        self._monotonic_to_lsl = (before + pylsl.local_clock()) / 2 - mono
+
+    def follow(self, journal: Journal) -> None:
+        """Stamp each marker with the moment ``journal`` read its event's time."""
+        self._journal = journal
+
+    def event_stamp(self, event: Event) -> float:
+        """The LSL time of ``event``: when the journal read its time, if it says, else now."""
+        now = self._lsl.local_clock()
+        last = self._journal.last_clock if self._journal is not None else None
+        if last is None or last[0] != event.get("seq"):
+            return now
+        return min(now, last[1] + self._monotonic_to_lsl)
 
     def _outlet(self, study: str, participant: str, kind: str, kind_type: str, count: int,
                 rate: float, fmt: int) -> Any:
@@ -181,8 +198,8 @@ class LslStreams:
                 "liblsl": self._lsl.library_version()}
 
     def on_event(self, event: Event) -> None:
-        """Push the event as a marker, stamped now (it is durable)."""
-        stamp = self._lsl.local_clock()
+        """Push the event as a marker, stamped with its own moment (:meth:`event_stamp`)."""
+        stamp = self.event_stamp(event)
         if event.get("event") == EventName.trial_started:
             self._anchors.pop(str(event.get("step")), None)  # a new attempt: a new anchor
         self.markers.push_sample([marker_text(event)], stamp)

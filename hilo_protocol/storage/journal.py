@@ -105,6 +105,9 @@ class Journal:
         found = read_journal(self.path)
         self.events: list[Event] = found.events
         self._failure: StorageError | None = None
+        #: (seq, ``time.monotonic()``) of the last append, read with its ``time``: the
+        #: event's own moment to below the journal's second (the LSL markers use it).
+        self.last_clock: tuple[int, float] | None = None
         with storage_errors(self.path):
             if found.torn_tail:
                 self._set_aside_torn_tail(found)
@@ -132,8 +135,11 @@ class Journal:
         ``event`` is its name, an :class:`~hilo_protocol.storage.events.EventName` (kept
         as the plain string it is on disk, so a record read back is equal and alike).
         """
+        now = time.time()
+        self.last_clock = (self.next_seq, time.monotonic())  # the instant of ``time``
         record: Event = {"seq": self.next_seq, "event": str(event),
-                         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **fields}
+                         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(now)),
+                         **fields}
         line = encode_event(record)
         half = len(line) // 2
         with critical_section():
