@@ -12,15 +12,19 @@ runs it also prints, per marker:
 - **stamp → received**: from the stamp to the inlet's pull (LSL's own transport, on
   loopback);
 
-and whether every marker and sample arrived.
+and whether every marker and sample arrived. ``--realtime`` runs instead one short day in
+real time (four 3 s trials) and prints, per trial, how long after its ``trial_started``
+marker its samples' anchor lies, and how long after its stamp each sample arrived.
 
     python bench/bench_lsl.py            # 5 runs of each
     python bench/bench_lsl.py --runs 3
+    python bench/bench_lsl.py --realtime
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import random
 import statistics
 import tempfile
@@ -69,6 +73,7 @@ class Recorder:
         self.pid = pid
         self.markers: list[tuple[str, float, float]] = []  # (marker, stamp, received)
         self.samples = 0
+        self.sample_times: list[tuple[float, float, float]] = []  # (time_s, stamp, received)
         self.stop = threading.Event()
         self.threads = [threading.Thread(target=self._read, args=(kind,), daemon=True)
                         for kind in ("markers", "samples")]
@@ -88,8 +93,10 @@ class Recorder:
                     self.markers.append((value[0], stamp, pylsl.local_clock()))
                 got = stamp is not None
             else:
-                _chunk, stamps = inlet.pull_chunk(timeout=0.2, max_samples=4096)
+                chunk, stamps = inlet.pull_chunk(timeout=0.2, max_samples=4096)
                 self.samples += len(stamps)
+                now = pylsl.local_clock()
+                self.sample_times += [(v[0], t, now) for v, t in zip(chunk, stamps, strict=True)]
                 got = bool(stamps)
             if got:
                 quiet = None
@@ -104,10 +111,44 @@ class Recorder:
             t.join()
 
 
+#: A short real-time day: one bout of four 3 s trials (as tests/test_feedback.py's).
+REALTIME = ["protocol.sequence=[optimisation]", "protocol.optimisation.bouts_per_day=1",
+            "optimizer.popsize=4", "protocol.optimisation.discard_s=1",
+            "protocol.optimisation.break_s=2", "protocol.optimisation.trial_s=3",
+            "realtime=true", "lsl.enabled=true", "lsl.samples=true", "lsl.wait_s=30"]
+
+
+def realtime() -> None:
+    """One real-time day: each trial's anchor against its marker, the samples' delivery."""
+    seed = random.randrange(10_000, 10**9)
+    with tempfile.TemporaryDirectory() as tmp:
+        app = app_for(Path(tmp), seed, *REALTIME)
+        recorder = Recorder(f"V{seed}")
+        assert run_session(app) == 0
+        recorder.finish()
+        events = read_journal(Path(tmp) / "quick" / f"V{seed}" / "journal.jsonl").events
+    expected = sum(e["n_samples"] for e in events if e["event"] == EventName.trial_completed)
+    starts = [stamp for text, stamp, _ in recorder.markers
+              if json.loads(text)["event"] == EventName.trial_started]
+    table = np.array(recorder.sample_times)
+    trials = np.split(table, np.flatnonzero(np.diff(table[:, 0]) < 0) + 1)
+    for number, (trial, start) in enumerate(zip(trials, starts, strict=True), start=1):
+        anchor = trial[0, 1] - trial[0, 0]
+        print(f"trial {number}: samples' anchor {(anchor - start) * 1e3:.1f} ms after its "
+              f"trial_started marker, {len(trial)} samples")
+    late = (table[:, 2] - table[:, 1]) * 1e3
+    print(f"sample stamp → received: median {np.median(late):.0f} ms, max {late.max():.0f} ms"
+          f" (blocks of device.options.block_s); {len(table)} of {expected} samples received")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--realtime", action="store_true")
     args = parser.parse_args()
+    if args.realtime:
+        realtime()
+        return
     base, lsl, delays, transit = [], [], [], []
     complete = True
     with tempfile.TemporaryDirectory() as tmp:
