@@ -13,18 +13,22 @@ from __future__ import annotations
 import json
 import os
 import random
+import signal
 import threading
 import time
+from collections.abc import Iterator
 from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from hilo_protocol.engine.session import run_session
 from hilo_protocol.lsl import CHANNELS, stream_names
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import read_journal
 from tests.conftest import CLI, Run
+from tests.test_engine import app_for
 
 pylsl = pytest.importorskip("pylsl", reason="the 'lsl' extra (pylsl) is not installed")
 
@@ -42,12 +46,17 @@ TOLERANCE_S = 0.010
 
 
 @pytest.fixture(scope="module")
-def lsl_env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+def lsl_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
     """LSLAPICFG for the CLI and for this process (set before its first LSL call)."""
     cfg = tmp_path_factory.mktemp("lsl") / "lsl_api.cfg"
     cfg.write_text(LSL_API_CFG)
+    before = os.environ.get("LSLAPICFG")
     os.environ["LSLAPICFG"] = str(cfg)
-    return {"LSLAPICFG": str(cfg)}
+    yield {"LSLAPICFG": str(cfg)}
+    if before is None:
+        os.environ.pop("LSLAPICFG", None)
+    else:
+        os.environ["LSLAPICFG"] = before
 
 
 class Reader:
@@ -208,3 +217,60 @@ def test_a_bad_lsl_key_is_one_line(cli: CLI, override: str, needle: str) -> None
     assert len(run.stderr.strip().splitlines()) == 1, run.stderr
     assert needle in run.stderr, run.stderr
     assert not cli.data.exists()
+
+
+def test_no_recorder_within_wait_s_is_a_warning_and_the_day_runs(cli: CLI) -> None:
+    """Without a lab's lsl_api.cfg, liblsl's own INFO lines stay out of the log too."""
+    run = cli.run("+participant=virtual", f"participant.seed={random.randrange(10**9)}",
+                  "protocol=quick", "lsl.enabled=true", "lsl.wait_s=0.5", "record=false",
+                  LSLAPICFG="")
+    assert run.returncode == 0, run.stderr
+    assert "LSL: waiting up to 0.5 s for a recorder on hilo quick V" in run.stderr
+    assert "markers after 0.5 s; the session starts anyway" in run.stderr
+    assert "INFO|" not in run.stderr, run.stderr  # liblsl's log lines: "... INFO| ..."
+
+
+def test_ctrl_c_while_waiting_for_a_recorder_journals_nothing(
+        cli: CLI, lsl_env: dict[str, str]) -> None:
+    proc = cli.popen("+participant=S1", "protocol=quick", "lsl.enabled=true",
+                     "lsl.wait_s=600", **lsl_env)
+    lines: list[str] = []
+    assert proc.stderr is not None
+    for line in proc.stderr:
+        lines.append(line)
+        if "LSL: waiting up to 600 s" in line:
+            proc.send_signal(signal.SIGINT)
+            break
+    try:
+        _out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, "".join(lines) + err
+    assert "Traceback" not in err
+    assert "stopped (SIGINT) before the session started; nothing written" in err
+    assert not cli.data.exists()
+
+
+def test_a_failing_outlet_is_detached_and_journaled_the_day_goes_on(
+        tmp_path: Path, lsl_env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """liblsl raising in a push: ``observer_failed`` names the LSL outlet, the day ends."""
+    pushes = []
+
+    def push_chunk(self: pylsl.StreamOutlet, x: object, timestamp: object = 0.0,
+                   pushthrough: bool = True) -> None:
+        pushes.append(1)
+        if len(pushes) == 3:
+            raise RuntimeError("liblsl: the outlet's buffer could not be allocated")
+
+    monkeypatch.setattr(pylsl.StreamOutlet, "push_chunk", push_chunk)
+    app = app_for(tmp_path, "device.driver=sim", "record=false", "lsl.enabled=true",
+                  "lsl.samples=true")
+    assert run_session(app) == 0
+    events = read_journal(tmp_path / "quick" / "S1" / "journal.jsonl").events
+    failed = [e for e in events if e["event"] == EventName.observer_failed]
+    assert [(e["observer"], e["hook"], e["error"]) for e in failed] == [
+        ("LSL outlet", "on_samples", "RuntimeError")]
+    assert events[-1]["event"] == EventName.session_ended
+    assert len(pushes) == 3  # detached: told nothing more

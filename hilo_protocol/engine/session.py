@@ -287,7 +287,8 @@ def _claimed(folder: ParticipantFolder) -> Iterator[_Claim]:
 
 
 def _connect(app: AppConfig, lock: ParticipantLock) -> Session | None:
-    """Under the lock: check again, restore the optimiser, connect the device.
+    """Under the lock: check again, restore the optimiser, connect the device, open the
+    LSL outlets (``lsl.enabled``) and wait for their recorder (``lsl.wait_s``).
 
     None if the day is complete: another process (a duplicate job of a parallel multirun,
     or a day=all run between two days) may have run it meanwhile. Writes nothing.
@@ -302,7 +303,14 @@ def _connect(app: AppConfig, lock: ParticipantLock) -> Session | None:
     restored = restore_optimizer(optimizer_settings(app), owner, prep.folder.optimizer_state,
                                  read_journal(prep.folder.journal).events)
     driver = _make_driver(app, prep.path, clock)  # a dead device: UserError
-    return Session(prep, driver, restored.optimizer, clock, lock, owner, restored.rejected)
+    session = Session(prep, driver, restored.optimizer, clock, lock, owner, restored.rejected)
+    if app.lsl.enabled:  # its outlets, and the wait for their recorder (lsl.wait_s)
+        try:
+            session.lsl = open_lsl_streams(app)
+        except BaseException:  # Ctrl-C while waiting: nothing written
+            driver.close()
+            raise
+    return session
 
 
 @dataclass
@@ -322,15 +330,7 @@ class Session:
 
     def open(self, observers: Sequence[Observer | Subscriber], operator: Operator) -> int:
         """Create the session's files and run it; the exit code."""
-        app = self.prep.app
-        if app.lsl.enabled:  # its outlets (and a wait for their recorder) before any write
-            try:
-                self.lsl = open_lsl_streams(app)
-            except SessionInterrupted as stop:
-                log.warning("stopped (%s) while waiting for an LSL recorder; nothing journaled",
-                            stop.signal_name)
-                return EXIT_INTERRUPTED
-            # told first, so a marker's time is the event's; non-critical: detached on failure
+        if self.lsl is not None:  # told first; non-critical: detached on failure
             observers = [self.lsl, *observers]
         try:
             return self._open(observers, operator)

@@ -180,7 +180,9 @@ class LslStreams:
         streams that still have none."""
         deadline = time.monotonic() + timeout_s
         for outlet in self.outlets:
-            outlet.wait_for_consumers(max(0.0, deadline - time.monotonic()))
+            # in short waits: Ctrl-C (a Python signal handler) runs between two of them
+            while not outlet.have_consumers() and time.monotonic() < deadline:
+                outlet.wait_for_consumers(min(0.1, max(0.0, deadline - time.monotonic())))
         return [o.get_info().name() for o in self.outlets if not o.have_consumers()]
 
     def clock_mapping(self) -> dict[str, Any]:
