@@ -88,6 +88,7 @@ The keys a lab types (no spaces around '='):
   console=plain       plain log lines instead of the live console (auto, rich, plain)
   realtime=true       pace the simulator at wall-clock speed
   feedback.enabled=true   serve the participant's live feedback page
+  lsl.enabled=true    every journal event as an LSL marker, for LabRecorder (docs/lsl.md)
   data_dir=DIR        where the data go (default ./data)
   --config-dir DIR    a lab's own folder: protocol/, participant/, device/, ...
   --multirun          one run per value: +participant=S1,S2 day=1,2

@@ -42,6 +42,7 @@ def test_unknown_participant_names_the_available_ones(cli: CLI) -> None:
     ("device=nonexistent", "unknown device 'nonexistent' (available: "),
     ("optimizer.foo=1", "unknown key optimizer.foo (optimizer has: name, preset"),
     ("protocol.optimisation.trial_x=2", "unknown key protocol.optimisation.trial_x"),
+    ("feedback.colour=red", "unknown key feedback.colour (feedback has: enabled, host"),
     ("optimizer.name=bayes", "optimizer.name must be one of cmaes, cmaes_noise, surrogate"),
     ("optimizer=pycma_noise optimizer.reevaluations=5", "optimizer.reevaluations"),
 ])
