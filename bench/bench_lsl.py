@@ -18,6 +18,7 @@ marker its samples' anchor lies, and how long after its stamp each sample arrive
 
     python bench/bench_lsl.py            # 5 runs of each
     python bench/bench_lsl.py --runs 3
+    python bench/bench_lsl.py --markers-only   # lsl.samples=false
     python bench/bench_lsl.py --realtime
 """
 
@@ -69,14 +70,14 @@ def app_for(data: Path, seed: int, *overrides: str):
 class Recorder:
     """Inlets on the markers and samples of one participant, pulled on threads."""
 
-    def __init__(self, pid: str) -> None:
+    def __init__(self, pid: str, samples: bool = True) -> None:
         self.pid = pid
         self.markers: list[tuple[str, float, float]] = []  # (marker, stamp, received)
         self.samples = 0
         self.sample_times: list[tuple[float, float, float]] = []  # (time_s, stamp, received)
         self.stop = threading.Event()
         self.threads = [threading.Thread(target=self._read, args=(kind,), daemon=True)
-                        for kind in ("markers", "samples")]
+                        for kind in ("markers", "samples")[:2 if samples else 1]]
         for t in self.threads:
             t.start()
 
@@ -145,6 +146,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--realtime", action="store_true")
+    parser.add_argument("--markers-only", action="store_true", help="lsl.samples=false")
     args = parser.parse_args()
     if args.realtime:
         realtime()
@@ -156,10 +158,11 @@ def main() -> None:
             for with_lsl in (False, True):
                 seed = random.randrange(10_000, 10**9)
                 data = Path(tmp) / f"{run}-{with_lsl}"
-                extra = ("lsl.enabled=true", "lsl.samples=true", "lsl.wait_s=30") \
+                samples = str(not args.markers_only).lower()
+                extra = ("lsl.enabled=true", f"lsl.samples={samples}", "lsl.wait_s=30") \
                     if with_lsl else ()
                 app = app_for(data, seed, *extra)
-                recorder = Recorder(f"V{seed}") if with_lsl else None
+                recorder = Recorder(f"V{seed}", not args.markers_only) if with_lsl else None
                 APPENDED.clear()
                 assert run_session(app) == 0
                 # first event to last: without the wait for the recorder and the linger
@@ -173,13 +176,14 @@ def main() -> None:
                 expected = sum(e["n_samples"] for e in events
                                if e["event"] == EventName.trial_completed)
                 complete &= (len(recorder.markers) == len(events)
-                             and recorder.samples == expected)
+                             and recorder.samples == (0 if args.markers_only else expected))
                 for (_m, stamp, received), event in zip(recorder.markers, events, strict=False):
                     delays.append(stamp - APPENDED[event["seq"]])
                     transit.append(received - stamp)
     d, t = np.array(delays) * 1e3, np.array(transit) * 1e3
+    streams = "markers" if args.markers_only else "markers + samples"
     print(f"quick day 1, {args.runs} runs each: without LSL median {statistics.median(base):.2f} s,"
-          f" with LSL (markers + samples, a recorder reading) {statistics.median(lsl):.2f} s "
+          f" with LSL ({streams}, a recorder reading) {statistics.median(lsl):.2f} s "
           "(first event to last), ratio "
           f"{statistics.median(lsl) / statistics.median(base):.2f}")
     print(f"event → stamp: median {np.median(d):.2f} ms, 99th percentile "

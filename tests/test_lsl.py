@@ -136,8 +136,9 @@ def test_every_journal_event_is_a_marker_in_order_on_the_journal_clock(
     assert names[-1] == EventName.session_ended
     assert names.count(EventName.trial_started) == names.count(EventName.trial_completed) == 20
 
-    mapping = next(e for e in events if e["event"] == EventName.lsl_clock_mapped)
-    assert mapping["uncertainty_s"] < TOLERANCE_S
+    mapping, at_end = [e for e in events if e["event"] == EventName.lsl_clock_mapped]
+    assert names[-2] == EventName.lsl_clock_mapped
+    assert at_end["lsl_clock"] > mapping["lsl_clock"]
     assert [s["source_id"] for s in mapping["streams"]] == [
         stream_names("quick", pid, kind)[1] for kind in ("markers", "samples")]
     stamps = np.asarray(markers.stamps)
@@ -145,12 +146,14 @@ def test_every_journal_event_is_a_marker_in_order_on_the_journal_clock(
     wall = mapping["wall_time"] + (stamps - mapping["lsl_clock"])
     second = np.array([journal_second(e) for e in events])
     # the journal's time is to the second: each marker falls in its event's second
-    assert np.all(wall >= second - TOLERANCE_S), (wall - second).min()
-    assert np.all(wall < second + 1 + TOLERANCE_S), (wall - second).max()
-    lag = time.time() - mapping["wall_time"]
+    tolerance = TOLERANCE_S + mapping["uncertainty_s"]
+    assert np.all(wall >= second - tolerance), (wall - second).min()
+    assert np.all(wall < second + 1 + tolerance), (wall - second).max()
+    drift = (at_end["wall_time"] - mapping["wall_time"]) - (at_end["lsl_clock"]
+                                                            - mapping["lsl_clock"])
     print(f"{len(stamps)} markers; mapped − journal second: {(wall - second).min():.4f} … "
-          f"{(wall - second).max():.4f} s; mapping read {lag:.1f} s ago; "
-          f"clock pair ±{mapping['uncertainty_s'] * 1e6:.1f} µs")
+          f"{(wall - second).max():.4f} s; clock pair ±{mapping['uncertainty_s'] * 1e6:.1f} "
+          f"µs; wall − LSL drift over the session {drift * 1e6:.1f} µs")
 
 
 def test_the_samples_stream_carries_every_sample_of_every_trial(

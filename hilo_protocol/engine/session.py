@@ -425,6 +425,8 @@ class Session:
             driver.start_day(app.day, progress.device_state)
             engine.run()
             after_trial(journal.events)
+            if self.lsl is not None:  # again at the end: the two clocks' drift over the day
+                engine.emit(EventName.lsl_clock_mapped, day=app.day, **self.lsl.clock_mapping())
             engine.emit(EventName.session_ended, day=app.day, status=EventName.day_completed.value)
             return 0
         except SessionInterrupted as stop:

@@ -26,6 +26,7 @@ import logging
 import os
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -111,6 +112,22 @@ def lab_config_file() -> Path | None:
     return None
 
 
+def read_together(lsl_clock: Callable[[], float], other: Callable[[], float],
+                  tries: int = 5) -> tuple[float, float, float]:
+    """(LSL time, ``other()``, uncertainty): ``other`` read between two LSL readings, whose
+    midpoint is the LSL time and half their distance the uncertainty; the tightest of
+    ``tries`` (a busy machine may pause the process between two readings)."""
+    best: tuple[float, float, float] | None = None
+    for _ in range(tries):
+        before = lsl_clock()
+        value = other()
+        after = lsl_clock()
+        if best is None or (after - before) / 2 < best[2]:
+            best = ((before + after) / 2, value, (after - before) / 2)
+    assert best is not None
+    return best
+
+
 class LslStreams:
     """The session's LSL outlets, an observer of its events and samples."""
 
@@ -133,10 +150,9 @@ class LslStreams:
                                         len(CHANNELS), app.device.rate_hz, pylsl.cf_float32)
         self._anchors: dict[str, float] = {}  # step id → LSL time of the trial's time 0
         self._journal: Journal | None = None
-        before = pylsl.local_clock()
-        mono = time.monotonic()
+        lsl_time, mono, _ = read_together(pylsl.local_clock, time.monotonic)
         #: LSL time − time.monotonic() (the same clock on Linux: ≈ 0)
-        self._monotonic_to_lsl = (before + pylsl.local_clock()) / 2 - mono
+        self._monotonic_to_lsl = lsl_time - mono
 
     def follow(self, journal: Journal) -> None:
         """Stamp each marker with the moment ``journal`` read its event's time."""
@@ -189,14 +205,12 @@ class LslStreams:
         """The fields of ``lsl_clock_mapped``: LSL's clock beside the wall clock, read
         together (``uncertainty_s`` is half the time between the two LSL readings), and
         the streams."""
-        before = self._lsl.local_clock()
-        wall = time.time()
-        after = self._lsl.local_clock()
+        lsl_time, wall, uncertainty = read_together(self._lsl.local_clock, time.time)
         streams = [{"name": info.name(), "type": info.type(), "source_id": info.source_id(),
                     "channels": info.channel_count(), "rate_hz": info.nominal_srate()}
                    for info in (o.get_info() for o in self.outlets)]
-        return {"lsl_clock": (before + after) / 2, "wall_time": wall,
-                "uncertainty_s": (after - before) / 2, "streams": streams,
+        return {"lsl_clock": lsl_time, "wall_time": wall,
+                "uncertainty_s": uncertainty, "streams": streams,
                 "liblsl": self._lsl.library_version()}
 
     def on_event(self, event: Event) -> None:
