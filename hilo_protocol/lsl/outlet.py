@@ -183,7 +183,7 @@ class LslStreams:
                 node = channels.append_child("channel")
                 for key in ("label", "unit", "type", "meaning"):
                     node.append_child_value(key, getattr(ch, key))
-        # a marker or sample is kept for a slow recorder up to 10 min (LSL's unit: seconds)
+        # kept for a slow recorder: 10 min of samples, or 60 000 markers (100 per "second")
         return self._lsl.StreamOutlet(info, max_buffered=600)
 
     @property
