@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 from hilo_protocol.engine.session import run_session
+from hilo_protocol.errors import UserError
 from hilo_protocol.lsl import CHANNELS, stream_names
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import read_journal
@@ -277,3 +278,17 @@ def test_a_failing_outlet_is_detached_and_journaled_the_day_goes_on(
         ("LSL outlet", "on_samples", "RuntimeError")]
     assert events[-1]["event"] == EventName.session_ended
     assert len(pushes) == 3  # detached: told nothing more
+
+
+def test_an_outlet_liblsl_cannot_open_is_one_line_and_writes_nothing(
+        tmp_path: Path, lsl_env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(self: pylsl.StreamOutlet, *args: object, **kwargs: object) -> None:
+        raise RuntimeError("could not instantiate stream outlet")
+
+    monkeypatch.setattr(pylsl.StreamOutlet, "__init__", refuse)
+    monkeypatch.setattr(pylsl.StreamOutlet, "__del__", lambda self: None)
+    app = app_for(tmp_path, "device.driver=sim", "lsl.enabled=true")
+    with pytest.raises(UserError, match=r"lsl.enabled=true: the LSL outlets could not be "
+                                        r"opened \(RuntimeError: could not instantiate"):
+        run_session(app)
+    assert not (tmp_path / "quick").exists()

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 
 from hilo_protocol.config.schema import AppConfig
+from hilo_protocol.errors import UserError
 from hilo_protocol.lsl.outlet import CHANNELS, LslStreams, marker_text, stream_names
 
 __all__ = ["CHANNELS", "LslStreams", "marker_text", "open_streams", "stream_names"]
@@ -21,8 +22,16 @@ log = logging.getLogger(__name__)
 
 
 def open_streams(app: AppConfig) -> LslStreams:
-    """Open the outlets of ``app.lsl``; wait up to ``lsl.wait_s`` for their recorders."""
-    streams = LslStreams(app)
+    """Open the outlets of ``app.lsl``; wait up to ``lsl.wait_s`` for their recorders.
+
+    An outlet liblsl cannot open is a :class:`UserError` (one line, nothing written).
+    """
+    try:
+        streams = LslStreams(app)
+    except (RuntimeError, OSError, ValueError) as exc:  # what liblsl raises through pylsl
+        raise UserError(f"lsl.enabled=true: the LSL outlets could not be opened "
+                        f"({type(exc).__name__}: {exc}); check liblsl and its lsl_api.cfg "
+                        "(docs/lsl.md), or run with lsl.enabled=false") from exc
     names = ", ".join(o.get_info().name() for o in streams.outlets)
     if app.lsl.wait_s > 0:
         log.info("LSL: waiting up to %g s for a recorder on %s", app.lsl.wait_s, names)
