@@ -20,6 +20,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from omegaconf import OmegaConf
 
@@ -64,7 +65,17 @@ from hilo_protocol.storage.folder import ParticipantFolder, remove_made
 from hilo_protocol.storage.journal import Event, Journal, read_journal
 from hilo_protocol.storage.lock import ParticipantLock
 
+if TYPE_CHECKING:
+    from hilo_protocol.lsl import LslStreams
+
 log = logging.getLogger(__name__)
+
+
+def open_lsl_streams(app: AppConfig) -> LslStreams:
+    """The session's LSL outlets (hilo_protocol.lsl; imported only when enabled)."""
+    from hilo_protocol.lsl import open_streams
+
+    return open_streams(app)
 
 
 @dataclass
@@ -276,7 +287,8 @@ def _claimed(folder: ParticipantFolder) -> Iterator[_Claim]:
 
 
 def _connect(app: AppConfig, lock: ParticipantLock) -> Session | None:
-    """Under the lock: check again, restore the optimiser, connect the device.
+    """Under the lock: check again, restore the optimiser, connect the device, open the
+    LSL outlets (``lsl.enabled``) and wait for their recorder (``lsl.wait_s``).
 
     None if the day is complete: another process (a duplicate job of a parallel multirun,
     or a day=all run between two days) may have run it meanwhile. Writes nothing.
@@ -291,7 +303,14 @@ def _connect(app: AppConfig, lock: ParticipantLock) -> Session | None:
     restored = restore_optimizer(optimizer_settings(app), owner, prep.folder.optimizer_state,
                                  read_journal(prep.folder.journal).events)
     driver = _make_driver(app, prep.path, clock)  # a dead device: UserError
-    return Session(prep, driver, restored.optimizer, clock, lock, owner, restored.rejected)
+    session = Session(prep, driver, restored.optimizer, clock, lock, owner, restored.rejected)
+    if app.lsl.enabled:  # its outlets, and the wait for their recorder (lsl.wait_s)
+        try:
+            session.lsl = open_lsl_streams(app)
+        except BaseException:  # Ctrl-C while waiting: nothing written
+            driver.close()
+            raise
+    return session
 
 
 @dataclass
@@ -306,12 +325,25 @@ class Session:
     owner: SnapshotOwner
     #: Why the optimiser snapshot on disk was rejected (rebuilt from the journal), if it was.
     snapshot_rejected: str | None = None
+    #: The session's LSL outlets (``lsl.enabled=true``), once open.
+    lsl: LslStreams | None = None
 
     def open(self, observers: Sequence[Observer | Subscriber], operator: Operator) -> int:
         """Create the session's files and run it; the exit code."""
+        if self.lsl is not None:  # told first; non-critical: detached on failure
+            observers = [self.lsl, *observers]
+        try:
+            return self._open(observers, operator)
+        finally:
+            if self.lsl is not None:
+                self.lsl.close()
+
+    def _open(self, observers: Sequence[Observer | Subscriber], operator: Operator) -> int:
         app = self.prep.app
         self.prep.folder.create(recordings=app.record)
         journal = Journal(self.prep.folder.journal)
+        if self.lsl is not None:
+            self.lsl.follow(journal)  # its markers take their events' own moments
         try:
             return self._record(journal, observers, operator)
         except SessionInterrupted as stop:  # while the session was being set up or closed
@@ -376,6 +408,8 @@ class Session:
                         path_file=prep.path_file.journal() if prep.path_file else None)
             for event, fields in getattr(driver, "take_notices", list)():
                 engine.emit(EventName(event), **fields)  # e.g. realtime_refused, once
+            if self.lsl is not None:  # how the markers' LSL times map onto the journal's
+                engine.emit(EventName.lsl_clock_mapped, day=app.day, **self.lsl.clock_mapping())
             if self.snapshot_rejected is not None:
                 engine.emit(EventName.optimizer_state_rejected, reason=self.snapshot_rejected)
             if prep.drift:
@@ -391,6 +425,8 @@ class Session:
             driver.start_day(app.day, progress.device_state)
             engine.run()
             after_trial(journal.events)
+            if self.lsl is not None:  # again at the end: the two clocks' drift over the day
+                engine.emit(EventName.lsl_clock_mapped, day=app.day, **self.lsl.clock_mapping())
             engine.emit(EventName.session_ended, day=app.day, status=EventName.day_completed.value)
             return 0
         except SessionInterrupted as stop:
