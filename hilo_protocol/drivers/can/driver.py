@@ -34,6 +34,7 @@ from hilo_protocol.drivers.base import (
 )
 from hilo_protocol.drivers.can.control import HostController
 from hilo_protocol.drivers.can.firmware import SimulatedFirmware
+from hilo_protocol.drivers.can.personality import firmware_class
 from hilo_protocol.drivers.can.layout import Layout
 from hilo_protocol.drivers.can.loop import HostLoop, TrialRun
 from hilo_protocol.drivers.can.options import CanOptions, Isolation, parse_options
@@ -129,6 +130,7 @@ class CanExoskeleton(DeviceDriver):
                 watchdog.use_clock(self.loop.clock)
             self.loop.start()
             watchdog.supervise(self.loop.thread)
+            self.send_start()
             self._connect()
         except BaseException:
             self._shutdown()
@@ -156,7 +158,7 @@ class CanExoskeleton(DeviceDriver):
         self._firmware_bus = can.Bus(interface=o.interface, channel=o.channel,
                                      bitrate=o.bitrate, receive_own_messages=False,
                                      **o.bus_kwargs)
-        self.firmware = SimulatedFirmware(
+        self.firmware = firmware_class(o.simulated_firmware.personality)(
             self.layout, self._firmware_bus, participant_seed=ctx.participant_seed,
             path=ctx.reference_path, trained_index=ctx.trained_index, rate_hz=ctx.rate_hz,
             max_torque=ctx.limits.max_torque,
@@ -205,10 +207,15 @@ class CanExoskeleton(DeviceDriver):
 
     def send_control(self, enable: bool, clear_fault: bool = False,
                      run: TrialRun | None = None) -> bool:
-        """Enable (live) or disable the device (Control frame)."""
-        return self.send_frame(self.layout.frame("control", enable=float(enable),
-                                                 clear_fault=float(clear_fault)),
-                               live=enable, run=run)
+        """Enable (live) or disable the device (Control frame, or a packed layout's
+        enable / disable frames)."""
+        return all(self.send_frame(msg, live=enable, run=run)
+                   for msg in self.layout.control_frames(enable, clear_fault))
+
+    def send_start(self) -> None:
+        """The frames the device needs before it streams (a packed layout's ``start``)."""
+        for msg in self.layout.start_frames():
+            self.send_frame(msg)
 
     def _may_command(self, run: TrialRun | None) -> bool:
         """Whether a live frame may go now (call under the wire lock)."""
@@ -246,7 +253,7 @@ class CanExoskeleton(DeviceDriver):
         controller = HostController(ctx.reference_path, ctx.controller, ctx.rate_hz, k)
         run = TrialRun(n, controller, ctx.trained_index, ctx.rate_hz,
                        self.layout.counter_modulus)
-        run.enabled_seen = not self.layout.joint_state.has("enabled")  # status bits count
+        run.enabled_seen = not self.layout.state_has("enabled")  # status bits count
         if n == 0:
             run.finish(True)
         if self.firmware is not None:
@@ -333,6 +340,7 @@ class CanExoskeleton(DeviceDriver):
         self.loop.error_times.clear()
         sent = time.perf_counter()
         self.send_control(enable=False, clear_fault=True)
+        self.send_start()  # a packed layout's start-up frames again (none for the generic)
         if self.layout.codecs["device_heartbeat"] is None:
             time.sleep(self.options.heartbeat_period_s)
             return

@@ -19,6 +19,7 @@ import cantools
 import numpy as np
 
 from hilo_protocol.drivers.can.options import JOINT_NAMES, CanOptions
+from hilo_protocol.drivers.can.packed import PackedLayout
 from hilo_protocol.errors import UserError
 from hilo_protocol.resources import devices_dir
 
@@ -147,9 +148,14 @@ class Layout:
         except Exception as exc:  # cantools raises many types for a malformed file
             raise UserError(f"device.options.database: {self.path} is not a readable "
                             f"message database ({' '.join(str(exc).split())})") from None
+        self.db = db
         self.codecs: dict[str, Codec | None] = {}
+        #: A packed layout (several joints per frame, docs/can.md §11), or None.
+        self.packed: PackedLayout | None = None
+        if options.packed is not None:
+            self.packed = PackedLayout(options.packed, db, UNIT_FACTORS, limits, options.fd)
         for role, spec in options.messages.items():
-            if spec is None:
+            if spec is None or (self.packed is not None and role in PER_JOINT):
                 self.codecs[role] = None
                 continue
             try:
@@ -171,9 +177,12 @@ class Layout:
                     raise UserError(f"device.options.messages.{role}: frame id {fid:#x} is "
                                     f"also used by {other}")
                 self.route[key] = (role, index if role in PER_JOINT else None)
+        if self.packed is not None:
+            self._route_packed(self.packed)
         self._check_limits(limits)
-        state = self.joint_state
-        self.counter_modulus = state.modulus("counter") if state.has("counter") else None
+        state = self.codecs.get("joint_state")
+        self.counter_modulus = state.modulus("counter") if state is not None and state.has(
+            "counter") else None
         codes = self.codecs["fault"]
         choices = {}
         if codes is not None and codes.has("code"):
@@ -183,6 +192,45 @@ class Layout:
         #: The joint id each joint goes by in Fault.JointId (its id, or its index + 1).
         self.joint_ids = [j.offset if j.offset is not None else i + 1
                           for i, j in enumerate(options.joints[n] for n in JOINT_NAMES)]
+
+    def _route_packed(self, packed: PackedLayout) -> None:
+        for key in packed.received:
+            if key in self.route:
+                raise UserError(f"device.options.packed: frame id {key[0]:#x} is also used "
+                                f"by {self.route[key][0]}")
+            self.route[key] = ("packed", None)
+        for key in packed.sent_ids:
+            if key in self.route:
+                raise UserError(f"device.options.packed: frame id {key[0]:#x} the host sends "
+                                f"is also one it receives ({self.route[key][0]})")
+
+    def state_has(self, field: str) -> bool:
+        """Whether the device's joint states carry ``field`` (enabled, counter, ...)."""
+        if self.packed is not None:
+            return field in self.packed.state_fields()
+        return self.joint_state.has(field)
+
+    def decode_packed(self, msg: can.Message) -> tuple[list[JointState], str | None]:
+        """A packed layout's frame: the joint states of the cycle it completed (none if it
+        did not), and the fault its status reports (None: none)."""
+        assert self.packed is not None
+        joints, fault = self.packed.receive(msg)
+        return [JointState(joint=j, angle=f["angle"], velocity=f.get("velocity"),
+                           torque=f.get("torque"), counter=None, enabled=None,
+                           faulted=False, estopped=False) for j, f in joints], fault
+
+    def start_frames(self) -> list[can.Message]:
+        """Frames the device needs before it streams (a packed layout's ``start``: at
+        connect and at every re-arm); none for the generic layout."""
+        return self.packed.sequence("start") if self.packed is not None else []
+
+    def control_frames(self, enable: bool, clear_fault: bool = False) -> list[can.Message]:
+        """Enable or disable the device: ``Control`` (none if the profile has none), or a
+        packed layout's ``enable`` / ``disable`` frames."""
+        if self.packed is not None:
+            return self.packed.sequence("enable" if enable else "disable")
+        control = self.frame("control", enable=float(enable), clear_fault=float(clear_fault))
+        return [] if control is None else [control]
 
     def joint_of_id(self, joint_id: int) -> str:
         """The joint's name for a ``Fault.JointId`` (0: the whole device)."""
@@ -205,6 +253,9 @@ class Layout:
         return codec
 
     def _check_limits(self, limits: Any) -> None:
+        if self.packed is not None:
+            self._check_packed_limits(self.packed, limits)
+            return
         codec = self.torque_command
         zero = codec.decode(codec.encode({"torque": 0.0}).data)["torque"]
         if zero != 0.0:  # the safe state is a torque command of exactly zero (docs/can.md §4)
@@ -226,6 +277,26 @@ class Layout:
                                 f"signal can carry ([{math.degrees(lo):.1f}, "
                                 f"{math.degrees(hi):.1f}]°)")
 
+    def _check_packed_limits(self, packed: PackedLayout, limits: Any) -> None:
+        zero = [c.decode(c.encode_si({k: 0.0 for k in c.signals}).data) for c in packed.commands]
+        if any(v != 0.0 for d in zero for v in d.values()):
+            raise UserError("device.options.database: a torque signal of the packed layout "
+                            "cannot carry exactly 0 Nm; the safe state needs zero torque")
+        lo, hi = packed.range("torque_command", "torque")
+        if not (lo <= -limits.max_torque and limits.max_torque <= hi):
+            raise UserError(f"device.limits.max_torque_nm: {limits.max_torque:g} Nm is more "
+                            f"than the packed torque signals can carry ([{lo:g}, {hi:g}] Nm)")
+        lo, hi = packed.range("joint_state", "angle")
+        for key, (a, b) in (("hip_angle_deg", limits.hip_angle),
+                            ("knee_angle_deg", limits.knee_angle)):
+            if not (lo < a and b < hi):
+                raise UserError(f"device.limits.{key}: [{math.degrees(a):g}, "
+                                f"{math.degrees(b):g}]° reaches the end of what the angle "
+                                f"signals can carry ([{math.degrees(lo):.1f}, "
+                                f"{math.degrees(hi):.1f}]°)")
+        for which in ("start", "enable", "disable"):
+            packed.sequence(which)  # every value fits its signal (one line if not)
+
     # -- frames ------------------------------------------------------------------------
     def decode_joint_state(self, msg: can.Message, joint: int) -> JointState:
         """Decode one joint-state frame."""
@@ -241,6 +312,8 @@ class Layout:
     def torque_frames(self, torque: np.ndarray, counter: int | None, enable: bool
                       ) -> list[can.Message]:
         """One torque command per joint; ``torque`` is (2 legs, 2 joints) Nm."""
+        if self.packed is not None:  # no counter, no enable bit: zero torque is the safe one
+            return self.packed.torque_frames(torque)
         flat = np.asarray(torque, dtype=float).reshape(4)
         codec = self.torque_command
         extra = {"enable": 1.0 if enable else 0.0}
@@ -251,15 +324,15 @@ class Layout:
 
     def safe_state_frames(self, counter: int | None) -> list[can.Message]:
         """The safe state on the wire: ``TorqueCommand(Torque=0, Enable=0)`` per joint, then
-        ``Control(Enable=0)`` if the profile has it.
+        ``Control(Enable=0)`` if the profile has it (a packed layout: its zero-torque
+        command frames, then its ``disable`` frames).
 
         The torque frames carry ``counter`` — the Counter of the last joint state heard — so
         even a device that checks the counter of every command finds them current; the
         device contract (docs/can.md §4) is that it applies them whatever the counter.
         """
         frames = self.torque_frames(np.zeros((2, 2)), counter, enable=False)
-        control = self.frame("control", enable=0.0, clear_fault=0.0)
-        return [*frames, *([control] if control is not None else [])]
+        return [*frames, *self.control_frames(enable=False)]
 
     def frame(self, role: str, **values: float) -> can.Message | None:
         """A frame of an optional single-frame role (None if the profile has none)."""

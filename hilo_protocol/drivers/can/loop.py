@@ -362,6 +362,8 @@ class HostLoop:
                 run.frame_stamp = msg.timestamp
                 run.lateness.append(time.time() - msg.timestamp)
             self._joint_state(self.layout.decode_joint_state(msg, joint), now)
+        elif role == "packed":  # several joints per frame (docs/can.md §11)
+            self._packed(msg, now)
         elif role == "device_heartbeat":
             self.last_device_heartbeat = self._heartbeat_clock()
             state = self.layout.codecs["device_heartbeat"].decode(msg.data)  # type: ignore[union-attr]
@@ -381,6 +383,19 @@ class HostLoop:
         elif role == "emergency_stop":
             self.driver.safety.trip(Fault(FaultKind.emergency_stop,
                                           "emergency stop from the device", "device"))
+
+    def _packed(self, msg: Any, now: float) -> None:
+        states, fault = self.layout.decode_packed(msg)
+        if fault is not None:
+            self.device_heard.set()
+            self.driver.safety.trip(Fault(FaultKind.device_fault,
+                                          f"device fault {fault} (status)", "device"))
+        run = self.run
+        if states and run is not None and msg.timestamp > 0:
+            run.frame_stamp = msg.timestamp
+            run.lateness.append(time.time() - msg.timestamp)
+        for s in states:
+            self._joint_state(s, now)
 
     def _joint_state(self, s: JointState, now: float) -> None:
         self.device_heard.set()
@@ -495,7 +510,7 @@ class HostLoop:
             self._resync(run, now)
         device_now = self.clock()
         timeout = self.driver.context.limits.state_timeout_s
-        if (not run.enabled_seen and self.layout.joint_state.has("enabled")
+        if (not run.enabled_seen and self.layout.state_has("enabled")
                 and device_now - run.started > timeout + self.period + TIME_EPS):
             self.driver.safety.trip(Fault(FaultKind.device_fault, "the device did not enable "
                                           f"within {timeout + self.period:.3f} s{self._unit}",

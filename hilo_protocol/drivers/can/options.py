@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from enum import StrEnum
 from typing import Any
 
@@ -86,6 +86,50 @@ class MessageRole:
     frame_id: int | None  # None: the DBC's own id
 
 
+#: Names a packed layout's start-up frames may use for a value: the envelope's angle
+#: limits (``device.limits``), converted to the signal's unit (docs/can.md §11).
+LIMIT_VALUES = ("hip_min", "hip_max", "knee_min", "knee_max")
+#: The fields a packed layout maps per joint, by role.
+PACKED_FIELDS: dict[str, tuple[str, ...]] = {"joint_state": ("angle", "velocity", "torque"),
+                                             "torque_command": ("torque",)}
+
+
+@dataclass(frozen=True)
+class PackedFrame:
+    """One frame of a packed layout (several joints in one frame): its DBC message, frame
+    id and signals — ``joint.field`` → signal for states and commands, signal → value
+    (a number in the signal's unit, or one of :data:`LIMIT_VALUES`) for the sequences."""
+
+    name: str
+    frame_id: int | None  # None: the DBC's own id
+    signals: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class PackedStatus:
+    """A status frame of a packed layout: the signal whose values in ``faults`` are a
+    device fault (the value's DBC choice names it)."""
+
+    name: str
+    frame_id: int | None
+    signal: str
+    faults: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class PackedOptions:
+    """``device.options.packed``: a layout packing several joints into one frame per
+    quantity, with its start-up, enable and disable sequences (docs/can.md §11)."""
+
+    joint_state: tuple[PackedFrame, ...]
+    torque_command: tuple[PackedFrame, ...]
+    cycle_end: MessageRole | None  # the last frame of a cycle: its sample is complete
+    status: PackedStatus | None
+    start: tuple[PackedFrame, ...]  # at connect and at every re-arm
+    enable: tuple[PackedFrame, ...]  # a trial starts (live)
+    disable: tuple[PackedFrame, ...]  # the end of the safe state, after zero torque
+
+
 @dataclass(frozen=True)
 class FirmwareFaults:
     """Faults the simulated firmware injects (for rehearsing and testing failures)."""
@@ -112,6 +156,13 @@ class FirmwareOptions:
     #: isolated (it plays the hardware, whose timing the host's scheduling does not
     #: move); 0: normal scheduling.
     rt_priority: int = 80
+    #: Which device the simulated firmware plays: ``generic`` (the generic layout, §2)
+    #: or ``technaid_h3`` (the Technaid Exo-H3's protocol, §11).
+    personality: str = "generic"
+
+
+#: The simulated firmware's personalities (``simulated_firmware.personality``).
+PERSONALITIES = ("generic", "technaid_h3")
 
 
 @dataclass(frozen=True)
@@ -142,6 +193,9 @@ class CanOptions:
     cpu_affinity: tuple[int, ...] | None = None  # CPUs the loop's process runs on
     lock_memory: bool = True  # mlockall in the loop's process
     sample_buffer: int = 4096  # samples the path to the engine holds; beyond, dropped
+    #: Several joints per frame (the Technaid Exo-H3): replaces the per-joint
+    #: ``joint_state`` and ``torque_command`` roles and ``joints`` (docs/can.md §11).
+    packed: PackedOptions | None = None
 
     def isolated(self, realtime: bool) -> bool:
         """Whether the host loop runs in a process of its own."""
@@ -281,11 +335,101 @@ _PROBABILITIES = {"drop", "drop_commands", "duplicate", "delay", "error_frames"}
 
 
 def _firmware(value: Any) -> FirmwareOptions:
-    out = _dataclass(FirmwareOptions, "simulated_firmware.", value, nested={
+    given = dict(_mapping("simulated_firmware", value or {}))
+    personality = given.pop("personality", "generic")
+    if personality not in PERSONALITIES:
+        raise _fail("simulated_firmware.personality", " or ".join(PERSONALITIES), personality)
+    out = _dataclass(FirmwareOptions, "simulated_firmware.", given, nested={
         "faults": lambda v: _dataclass(FirmwareFaults, "simulated_firmware.faults.", v)})
     if out.rt_priority > 99:
         raise _fail("simulated_firmware.rt_priority", "an integer in [0, 99]", out.rt_priority)
-    return out
+    return replace(out, personality=personality)
+
+
+def _packed_frame(key: str, value: Any, role: str | None) -> PackedFrame:
+    """One packed frame; ``role``: joint_state/torque_command (``joint.field`` → signal),
+    None for a sequence frame (signal → value)."""
+    entry = _mapping(key, value)
+    _known(f"{key}.", entry, {"name", "id", "signals"})
+    if not isinstance(entry.get("name"), str) or not entry["name"]:
+        raise _fail(f"{key}.name", "a DBC message name", entry.get("name"))
+    fid = None if entry.get("id") is None else frame_id(f"{key}.id", entry["id"])
+    signals = _mapping(f"{key}.signals", entry.get("signals") or {})
+    for name, target in signals.items():
+        if role is not None:
+            joint, _, fld = str(name).partition(".")
+            if joint not in JOINT_NAMES or fld not in PACKED_FIELDS[role]:
+                raise _fail(f"{key}.signals.{name}", "joint.field with a joint of "
+                            f"{', '.join(JOINT_NAMES)} and a field of "
+                            f"{', '.join(PACKED_FIELDS[role])}", name)
+            if not isinstance(target, str) or not target:
+                raise _fail(f"{key}.signals.{name}", "a DBC signal name", target)
+        elif not (target in LIMIT_VALUES or (isinstance(target, (int, float))
+                                              and not isinstance(target, bool)
+                                              and math.isfinite(target))):
+            raise _fail(f"{key}.signals.{name}", f"a number or one of "
+                        f"{', '.join(LIMIT_VALUES)}", target)
+    return PackedFrame(entry["name"], fid, dict(signals))
+
+
+def _packed_list(key: str, value: Any, role: str | None) -> tuple[PackedFrame, ...]:
+    if value is None:
+        return ()
+    if not isinstance(value, (list, tuple)):
+        raise _fail(key, "a list of frames", value)
+    return tuple(_packed_frame(f"{key}[{i}]", v, role) for i, v in enumerate(value))
+
+
+def _packed(value: Any, given: dict[str, Any]) -> PackedOptions | None:
+    if value is None:
+        return None
+    for key, inner in (("joints", None), ("messages", "joint_state"),
+                       ("messages", "torque_command"), ("signals", "joint_state"),
+                       ("signals", "torque_command")):
+        here = given.get(key)
+        if here and (inner is None or (isinstance(here, dict) and inner in here)):
+            name = key if inner is None else f"{key}.{inner}"
+            raise UserError(f"device.options.{name}: a packed layout (device.options.packed) "
+                            "replaces it; leave it out")
+    entry = _mapping("packed", value)
+    _known("packed.", entry, {"joint_state", "torque_command", "cycle_end", "status", "start",
+                              "enable", "disable"})
+    states = _packed_list("packed.joint_state", entry.get("joint_state"), "joint_state")
+    commands = _packed_list("packed.torque_command", entry.get("torque_command"),
+                            "torque_command")
+    for role, frames, fld in (("joint_state", states, "angle"),
+                              ("torque_command", commands, "torque")):
+        mapped = {k for f in frames for k in f.signals}
+        missing = [j for j in JOINT_NAMES if f"{j}.{fld}" not in mapped]
+        if missing:
+            raise _fail(f"packed.{role}", f"frames mapping {fld} of every joint (missing: "
+                        f"{', '.join(missing)})", [f.name for f in frames])
+    cycle_end = None
+    if entry.get("cycle_end") is not None:
+        c = _mapping("packed.cycle_end", entry["cycle_end"])
+        _known("packed.cycle_end.", c, {"name", "id"})
+        if not isinstance(c.get("name"), str) or not c["name"]:
+            raise _fail("packed.cycle_end.name", "a DBC message name", c.get("name"))
+        cycle_end = MessageRole(c["name"], None if c.get("id") is None else frame_id(
+            "packed.cycle_end.id", c["id"]))
+    status = None
+    if entry.get("status") is not None:
+        st = _mapping("packed.status", entry["status"])
+        _known("packed.status.", st, {"name", "id", "signal", "faults"})
+        for k in ("name", "signal"):
+            if not isinstance(st.get(k), str) or not st[k]:
+                raise _fail(f"packed.status.{k}", "a DBC name", st.get(k))
+        faults = st.get("faults") or []
+        if not isinstance(faults, (list, tuple)):
+            raise _fail("packed.status.faults", "a list of values", faults)
+        status = PackedStatus(st["name"], None if st.get("id") is None else frame_id(
+            "packed.status.id", st["id"]), st["signal"], tuple(
+            int(_number("packed.status.faults", v, 0, 2**32, integer=True)) for v in faults))
+    return PackedOptions(
+        states, commands, cycle_end, status,
+        _packed_list("packed.start", entry.get("start"), None),
+        _packed_list("packed.enable", entry.get("enable"), None),
+        _packed_list("packed.disable", entry.get("disable"), None))
 
 
 def parse_options(options: dict[str, Any], rate_hz: float) -> CanOptions:
@@ -349,6 +493,7 @@ def parse_options(options: dict[str, Any], rate_hz: float) -> CanOptions:
         cpu_affinity=cpus, lock_memory=lock_memory,
         sample_buffer=int(_number("sample_buffer", get("sample_buffer", 4096), 16, 1 << 24,
                                   integer=True)),
+        packed=_packed(get("packed"), given),
     )
     if out.heartbeat_timeout_s <= out.heartbeat_period_s:
         raise _fail("heartbeat_timeout_s", f"> heartbeat_period_s={out.heartbeat_period_s}",

@@ -192,12 +192,12 @@ def device_main(conn: Any, sock: Any, context: DeviceContext, options: CanOption
     name_process(DEVICE_PROCESS_NAME)
     _follow_the_engine()
     _logging("firmware")
-    from hilo_protocol.drivers.can.firmware import SimulatedFirmware
     from hilo_protocol.drivers.can.layout import Layout
+    from hilo_protocol.drivers.can.personality import firmware_class
     from hilo_protocol.drivers.can.socket_bus import SocketBus
     try:
         bus = SocketBus(sock, drop_when_full=True)
-        firmware = SimulatedFirmware(
+        firmware = firmware_class(options.simulated_firmware.personality)(
             Layout(options, context.limits), bus, participant_seed=context.participant_seed,
             path=context.reference_path, trained_index=context.trained_index,
             rate_hz=context.rate_hz, max_torque=context.limits.max_torque,
