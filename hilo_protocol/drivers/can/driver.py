@@ -34,10 +34,10 @@ from hilo_protocol.drivers.base import (
 )
 from hilo_protocol.drivers.can.control import HostController
 from hilo_protocol.drivers.can.firmware import SimulatedFirmware
-from hilo_protocol.drivers.can.personality import firmware_class
 from hilo_protocol.drivers.can.layout import Layout
 from hilo_protocol.drivers.can.loop import HostLoop, TrialRun
 from hilo_protocol.drivers.can.options import CanOptions, Isolation, parse_options
+from hilo_protocol.drivers.can.personality import firmware_class
 from hilo_protocol.drivers.safety import Fault, FaultKind, SafetyState
 from hilo_protocol.errors import DeviceFault, UserError
 
