@@ -82,7 +82,8 @@ The keys a lab types (no spaces around '='):
   day=N | day=all     the day to run (default 1); day N needs day N-1 complete
   mode=plan           print the day's plan and what a resume would do; writes nothing
   protocol=NAME       the study timeline ({_options("protocol", folders)})
-  device=NAME         sim: a simulated participant (default); exo_h3: over CAN
+  device=NAME         sim: a simulated participant (default); exo_h3: over CAN;
+                      technaid_h3: the Technaid Exo-H3's own CAN protocol
                       ({_options("device", folders)})
   optimizer=NAME      {_options("optimizer", folders)}
   console=plain       plain log lines instead of the live console (auto, rich, plain)

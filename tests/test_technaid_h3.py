@@ -377,17 +377,26 @@ def trials(cli: CLI) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+#: The quick protocol with trials of a few seconds (as tests/test_can.py's days).
+SHORT = ["protocol=quick", "protocol.familiarisation.duration_s=4",
+         "protocol.optimisation.trial_s=3", "protocol.optimisation.discard_s=1",
+         "protocol.validation.trial_s=3", "protocol.validation.discard_s=1",
+         "protocol.final.trial_s=3", "protocol.final.discard_s=1"]
+
+
 @pytest.fixture(scope="module")
 def h3_day(tmp_path_factory: pytest.TempPathFactory) -> CLI:
-    """The quick protocol's day over the H3 profile, lock-step, through the real CLI."""
+    """A day of the quick protocol (short trials) over the H3 profile, lock-step, through
+    the real CLI."""
     cli = CLI(tmp_path_factory.mktemp("h3-day"))
-    run = cli.run("+participant=S1", "device=technaid_h3", "protocol=quick", timeout=900)
+    run = cli.run("+participant=S1", "device=technaid_h3", *SHORT, timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]
     return cli
 
 
-def test_a_day_of_the_quick_protocol_runs_over_the_h3_profile(h3_day: CLI) -> None:
-    events = journal(h3_day)
+def check_day(cli: CLI) -> None:
+    """Twenty trials completed in lock-step, each sample answered, nothing aborted."""
+    events = journal(cli)
     assert not [e for e in events if e["event"] in (EventName.trial_aborted,
                                                      EventName.session_interrupted)]
     done = [e for e in events if e["event"] == EventName.trial_completed]
@@ -399,12 +408,23 @@ def test_a_day_of_the_quick_protocol_runs_over_the_h3_profile(h3_day: CLI) -> No
     json.dumps(done)
 
 
+def test_a_day_of_the_quick_protocol_runs_over_the_h3_profile(h3_day: CLI) -> None:
+    check_day(h3_day)
+
+
+@pytest.mark.slow
+def test_the_quick_protocol_as_shipped_runs_over_the_h3_profile(cli: CLI) -> None:
+    run = cli.run("+participant=S1", "device=technaid_h3", "protocol=quick", timeout=900)
+    assert run.returncode == 0, run.stderr[-2000:]
+    check_day(cli)
+
+
 def test_technaid_h3_and_exo_h3_give_the_same_day_but_for_the_wire(h3_day: CLI,
                                                                       tmp_path: Any) -> None:
     """device=exo_h3 with nothing else changed: the same steps, samples and stiffnesses
     asked for; the costs differ only by the H3's whole-Nm torque and 0.1° angles."""
     cli = CLI(tmp_path)
-    run = cli.run("+participant=S1", "device=exo_h3", "protocol=quick", timeout=900)
+    run = cli.run("+participant=S1", "device=exo_h3", *SHORT, timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]
     h3_rows, exo_rows = trials(h3_day), trials(cli)
     assert [r["step"] for r in h3_rows] == [r["step"] for r in exo_rows]

@@ -158,7 +158,10 @@ class CanExoskeleton(DeviceDriver):
         self._firmware_bus = can.Bus(interface=o.interface, channel=o.channel,
                                      bitrate=o.bitrate, receive_own_messages=False,
                                      **o.bus_kwargs)
-        self.firmware = firmware_class(o.simulated_firmware.personality)(
+        personality = o.simulated_firmware.personality
+        firmware = SimulatedFirmware if personality == "generic" else firmware_class(
+            personality)
+        self.firmware = firmware(
             self.layout, self._firmware_bus, participant_seed=ctx.participant_seed,
             path=ctx.reference_path, trained_index=ctx.trained_index, rate_hz=ctx.rate_hz,
             max_torque=ctx.limits.max_torque,
