@@ -130,8 +130,8 @@ def leg_status(msg: can.Message) -> tuple[float, float, float]:
 class H3Wire:
     """A second node on the channel: every host frame, by hand; status frames kept too."""
 
-    def __init__(self, channel: str) -> None:
-        self.bus = can.Bus(interface="virtual", channel=channel)
+    def __init__(self, channel: str, interface: str = "virtual") -> None:
+        self.bus = can.Bus(interface=interface, channel=channel)
         self.frames: list[Frame] = []
         self.status: list[can.Message] = []
 
@@ -348,7 +348,11 @@ class H3Conformance(DriverConformance):
 
     def command_monitor(self, driver: DeviceDriver) -> CommandMonitor | None:
         assert isinstance(driver, CanExoskeleton)
-        return H3Wire(driver.options.channel)
+        try:
+            return H3Wire(driver.options.channel, driver.options.interface)
+        except (can.CanError, OSError, ValueError) as exc:  # no second handle on this one
+            pytest.skip(f"cannot watch {driver.options.interface} {driver.options.channel}: "
+                        f"{exc}")
 
 
 class TestTechnaidH3Lockstep(H3Conformance):
@@ -365,6 +369,24 @@ class TestTechnaidH3Realtime(H3Conformance):
 
     def make_driver(self) -> DeviceDriver:
         return CanExoskeleton(h3_context(realtime=True, patient=True, block_s=0.1))
+
+
+@pytest.mark.hardware
+class TestTechnaidH3Hardware(H3Conformance):
+    """The real H3, on the bench and unloaded (docs/can.md §11's checklist first):
+    HILO_H3_INTERFACE (pcan, socketcan), HILO_H3_CHANNEL (PCAN_USBBUS1, can0)."""
+
+    trial_s = 2.0
+    stop_within_s = 0.3
+
+    def make_driver(self) -> DeviceDriver:
+        interface = os.environ.get("HILO_H3_INTERFACE")
+        if not interface:
+            pytest.skip("set HILO_H3_INTERFACE and HILO_H3_CHANNEL to run on the H3")
+        return CanExoskeleton(h3_context(
+            realtime=True, interface=interface,
+            channel=os.environ.get("HILO_H3_CHANNEL", "PCAN_USBBUS1"),
+            limit_overrides={"max_torque_nm": 5.0}, simulated_firmware={"enabled": False}))
 
 
 # -- whole days through the command line ------------------------------------------------------
