@@ -37,6 +37,8 @@ from hilo_protocol.resources import devices_dir
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import read_journal
 from tests.can_helpers import CONTROLLER, PATH, command, merge
+from tests.can_helpers import limits as generic_limits
+from tests.can_helpers import profile as generic_profile
 from tests.conftest import CLI
 from tests.driver_conformance import CommandMonitor, DriverConformance, WireCommand
 
@@ -209,6 +211,13 @@ def test_a_bad_packed_option_names_its_key(extra: dict[str, Any], key: str) -> N
     with pytest.raises(UserError, match=key.replace(".", r"\.").replace("[", r"\[").replace(
             "]", r"\]")):
         parse_options(opts, 100.0)
+
+
+def test_the_h3_personality_on_a_database_without_the_h3s_frames_is_one_line() -> None:
+    opts = merge(generic_profile()["options"], {"simulated_firmware": {
+        "personality": "technaid_h3"}})
+    with pytest.raises(UserError, match=r"simulated_firmware\.personality.*technaid_h3\.dbc"):
+        CanExoskeleton.check_profile(opts, generic_limits(), realtime=False)
 
 
 def test_a_limit_that_does_not_fit_the_h3s_bytes_is_one_line() -> None:

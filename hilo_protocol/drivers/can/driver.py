@@ -37,7 +37,7 @@ from hilo_protocol.drivers.can.firmware import SimulatedFirmware
 from hilo_protocol.drivers.can.layout import Layout
 from hilo_protocol.drivers.can.loop import HostLoop, TrialRun
 from hilo_protocol.drivers.can.options import CanOptions, Isolation, parse_options
-from hilo_protocol.drivers.can.personality import firmware_class
+from hilo_protocol.drivers.can.personality import check_personality, firmware_class
 from hilo_protocol.drivers.safety import Fault, FaultKind, SafetyState
 from hilo_protocol.errors import DeviceFault, UserError
 
@@ -84,7 +84,9 @@ class CanExoskeleton(DeviceDriver):
             raise UserError(f"device.rate_hz: the CAN driver runs at {lo:g} to {hi:g} Hz, "
                             f"got {rate_hz:g}")
         parsed = parse_options(options, rate_hz)
-        Layout(parsed, limits)
+        layout = Layout(parsed, limits)
+        if parsed.simulated_firmware.enabled:
+            check_personality(parsed.simulated_firmware.personality, layout)
         if parsed.isolation == Isolation.process and parsed.lockstep(realtime):
             raise UserError("device.options.isolation: process is for real time "
                             "(realtime=true or pacing: realtime); in lock-step the loop runs "

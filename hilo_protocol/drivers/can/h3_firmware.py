@@ -43,6 +43,7 @@ import numpy as np
 
 from hilo_protocol.drivers.can.firmware import EMERGENCY_STOP, SimulatedFirmware
 from hilo_protocol.drivers.can.layout import Layout
+from hilo_protocol.drivers.can.personality import H3_MESSAGES, check_personality
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +63,7 @@ ALL_JOINTS_BLOCKED, FAILURE_BASE = 19, 21
 #: The firmware's limits latch this (the generic firmware's ANGLE_LIMIT code).
 ANGLE_LIMIT = 3
 
-_RECEIVED = ("CommunicationMode", "ControlType", "TorqueSetpoint", "MinAnglesAccepted",
-             "MaxAnglesAccepted", "SimSync")
+_RECEIVED = H3_MESSAGES[:6]
 _LEGS = (("Right", (2, 3)), ("Left", (0, 1)))  # leg prefix → its (hip, knee) joint indices
 
 
@@ -71,6 +71,7 @@ class TechnaidH3Firmware(SimulatedFirmware):
     """The H3 on the bus (see the module docstring)."""
 
     def __init__(self, layout: Layout, bus: can.BusABC, **kwargs: Any) -> None:
+        check_personality("technaid_h3", layout)
         super().__init__(layout, bus, **kwargs)
         db = layout.db
         self.messages = {m.name: m for m in db.messages}

@@ -132,10 +132,12 @@ class PackedLayout:
         self.enable = codecs("packed.enable", options.enable)
         self.disable = codecs("packed.disable", options.disable)
         self.cycle_end_id: int | None = None
+        cycle_end_key = None
         if options.cycle_end is not None:
             end = PackedCodec("packed.cycle_end", PackedFrame(
                 options.cycle_end.name, options.cycle_end.frame_id, {}), db, unit_factors, fd)
             self.cycle_end_id = end.frame_id
+            cycle_end_key = (end.frame_id, end.extended)
         self.status: PackedCodec | None = None
         self.status_faults: dict[int, str] = {}
         if options.status is not None:
@@ -150,8 +152,8 @@ class PackedLayout:
         self.received: dict[tuple[int, bool], list[PackedCodec]] = {}
         for codec in [*self.states, *([self.status] if self.status else [])]:
             self.received.setdefault((codec.frame_id, codec.extended), []).append(codec)
-        if self.cycle_end_id is not None:
-            self.received.setdefault((self.cycle_end_id, False), [])
+        if cycle_end_key is not None:
+            self.received.setdefault(cycle_end_key, [])
         self.sent_ids = {(c.frame_id, c.extended) for c in [
             *self.commands, *self.start, *self.enable, *self.disable]}
         self._fields: dict[int, dict[str, float]] = {}

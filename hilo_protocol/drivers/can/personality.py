@@ -2,7 +2,17 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from hilo_protocol.drivers.can.firmware import SimulatedFirmware
+from hilo_protocol.errors import UserError
+
+#: Messages the H3 personality speaks, by their published names (technaid_h3.dbc).
+H3_MESSAGES = ("CommunicationMode", "ControlType", "TorqueSetpoint", "MinAnglesAccepted",
+               "MaxAnglesAccepted", "SimSync", "RightLegAngle", "LeftLegAngle",
+               "RightLegVelocity", "LeftLegVelocity", "RightLegTorque", "LeftLegTorque",
+               "RightLegMotorTorque", "LeftLegMotorTorque", "JointFootSwitch2",
+               "ExoStateFrame2")
 
 
 def firmware_class(personality: str) -> type[SimulatedFirmware]:
@@ -13,3 +23,16 @@ def firmware_class(personality: str) -> type[SimulatedFirmware]:
         from hilo_protocol.drivers.can.h3_firmware import TechnaidH3Firmware
         return TechnaidH3Firmware
     return SimulatedFirmware
+
+
+def check_personality(personality: str, layout: Any) -> None:
+    """One line if the profile's database cannot carry ``personality``'s frames."""
+    if personality != "technaid_h3":
+        return
+    names = {m.name for m in layout.db.messages}
+    missing = [n for n in H3_MESSAGES if n not in names]
+    if missing:
+        raise UserError(f"device.options.simulated_firmware.personality: technaid_h3 speaks "
+                        f"the H3's frames, but {layout.path.name} has no "
+                        f"{', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''} "
+                        "(use database: technaid_h3.dbc)")
