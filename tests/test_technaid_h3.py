@@ -472,3 +472,16 @@ def test_technaid_h3_and_exo_h3_give_the_same_day_but_for_the_wire(h3_day: CLI,
     unassisted = [i for i, r in enumerate(h3_rows) if "no_assistance" in r["step"]]
     assert unassisted and np.allclose(h3_cost[unassisted], exo_cost[unassisted], rtol=0.02)
     assert np.allclose(h3_cost[first], exo_cost[first], rtol=0.15)  # whole-Nm torque
+
+
+def test_a_silent_h3_stops_the_session_safely_and_the_day_resumes(cli: CLI) -> None:
+    silent = "device.options.simulated_firmware.faults.silent_after_s=10"
+    run = cli.run("+participant=S1", "device=technaid_h3", *SHORT, silent)
+    assert run.returncode == 3, run.stderr[-2000:]
+    assert "Traceback" not in run.stderr
+    aborted = [e for e in journal(cli) if e["event"] == EventName.trial_aborted]
+    assert aborted and aborted[-1]["diagnostics"]["fault"]["kind"] == "joint_state_timeout"
+    again = cli.run("+participant=S1", "device=technaid_h3", *SHORT)
+    assert again.returncode == 0, again.stderr[-2000:]
+    done = [e["step"] for e in journal(cli) if e["event"] == EventName.trial_completed]
+    assert len(done) == len(set(done)) == 20
