@@ -21,8 +21,8 @@ import os
 import shutil
 import sys
 import time
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
 
 from hilo_protocol.errors import (
