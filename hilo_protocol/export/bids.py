@@ -217,30 +217,31 @@ def _acq_time(ns: int) -> str:
 
 def _run(participant: Participant, run: Run, folder: Path, motion: str, events: str,
          report: Report) -> None:
-    lines: list[str] = []
     origin: int | None = None
     last_ns = 0
     extents: dict[tuple[str, int], tuple[int, int, int]] = {}  # → start, end ns, samples
     spans = [0.0, 0]  # seconds between consecutive samples of a trial, and their number
-    for attempt in run.attempts:
-        trial = attempt.load()
-        if missing := attempt.missing(run.rate_hz):
-            report.notes.append(f"{participant.id} {missing}")
-        if origin is None:
-            origin = int(trial.log_time_ns[0]) if len(trial) else attempt.start_ns
-        lines += number_lines(sample_columns(trial, origin), "\t", MISSING)
-        end = int(trial.log_time_ns[-1] + 1e9 / run.rate_hz) if len(trial) else attempt.start_ns
-        last_ns = int(trial.log_time_ns[-1]) if len(trial) else last_ns
-        extents[(attempt.step, attempt.attempt)] = (attempt.start_ns, end, len(trial))
-        if len(trial) > 1:
-            spans[0] += float(trial.time_s[-1] - trial.time_s[0])
-            spans[1] += len(trial) - 1
-        report.trials += 1
-        report.samples += len(trial)
-        attempt.release()
+    with open(folder / f"{motion}_motion.tsv", "w", encoding="utf-8") as fh:
+        for attempt in run.attempts:
+            trial = attempt.load()
+            if missing := attempt.missing(run.rate_hz):
+                report.notes.append(f"{participant.id} {missing}")
+            if origin is None:
+                origin = int(trial.log_time_ns[0]) if len(trial) else attempt.start_ns
+            fh.writelines(x + "\n" for x in number_lines(sample_columns(trial, origin), "\t",
+                                                         MISSING))
+            end = attempt.start_ns
+            if len(trial):
+                last_ns = int(trial.log_time_ns[-1])
+                end = int(last_ns + 1e9 / run.rate_hz)
+            extents[(attempt.step, attempt.attempt)] = (attempt.start_ns, end, len(trial))
+            if len(trial) > 1:
+                spans[0] += float(trial.time_s[-1] - trial.time_s[0])
+                spans[1] += len(trial) - 1
+            report.trials += 1
+            report.samples += len(trial)
+            attempt.release()
     assert origin is not None
-    (folder / f"{motion}_motion.tsv").write_text("".join(x + "\n" for x in lines),
-                                                 encoding="utf-8")
     rows = channels(run.rate_hz)
     write_rows(folder / f"{motion}_channels.tsv",
                ["name", "component", "type", "tracked_point", "units", "sampling_frequency",
@@ -251,7 +252,7 @@ def _run(participant: Participant, run: Run, folder: Path, motion: str, events: 
         "SamplingFrequencyEffective": round(spans[1] / spans[0], 6) if spans[0] else
         run.rate_hz,
         "RecordingDuration": (last_ns - origin) / 1e9 + 1.0 / run.rate_hz,
-        "SoftwareVersions": f"hilo-protocol {run.config.get('version', __version__)}",
+        "SoftwareVersions": f"hilo-protocol {_recorded_version(run)}",
         "MotionChannelCount": len(rows),
         "TrackedPointsCount": len(LEGS) * len(JOINTS),
         **{f"{k}ChannelCount": kinds.count(k) for k in CHANNEL_TYPES},
@@ -263,6 +264,14 @@ def _run(participant: Participant, run: Run, folder: Path, motion: str, events: 
     write_rows(folder / f"{events}_events.tsv", ["onset", "duration", *EVENT_COLUMNS],
                event_rows, "\t", MISSING)
     report.files += 4
+
+
+def _recorded_version(run: Run) -> str:
+    """The version of hilo-protocol that ran the session (its ``session_started``)."""
+    for m in run.events:
+        if m.data.get("event") == EventName.session_started and m.data.get("version"):
+            return str(m.data["version"])
+    return "n/a"
 
 
 def events_rows(journal: list[Event], run: Run, origin_ns: int,

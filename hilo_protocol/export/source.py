@@ -13,7 +13,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from hilo_protocol.errors import UserError
+from hilo_protocol.export.samples import AttemptSamples, read_samples
+from hilo_protocol.recording import joint_sample
 from hilo_protocol.recording.reader import (
     RecordedMessage,
     Recording,
@@ -21,7 +25,7 @@ from hilo_protocol.recording.reader import (
     list_recordings,
     load_trial,
 )
-from hilo_protocol.recording.schemas import Topic
+from hilo_protocol.recording.schemas import Topic, joint_columns
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event, read_journal
 
@@ -39,6 +43,10 @@ class Attempt:
     started: dict[str, Any]  # its /steps "started" message
     start_ns: int  # its trial_started on the session timeline
     recording: Path
+    run: Run | None = field(default=None, repr=False)
+    #: How it ended: its /steps "completed"/"aborted" message (in any session's
+    #: recording), else the journal's ``trial_completed`` (status "completed"), else None.
+    ended: dict[str, Any] | None = None
     _samples: TrialSamples | None = field(default=None, repr=False)
 
     @property
@@ -47,14 +55,45 @@ class Attempt:
         return self.step.replace("/", "-")
 
     def load(self) -> TrialSamples:
-        """The attempt's samples (read once)."""
+        """The attempt's samples (read once), as :func:`load_trial` gives them."""
         if self._samples is None:
-            self._samples = load_trial(self.participant, self.step, self.attempt)
+            found = self.run.samples() if self.run is not None else None
+            if found is None:  # format 1: the reader's own way
+                self._samples = load_trial(self.participant, self.step, self.attempt)
+            else:
+                self._samples = self._assemble(found.get((self.step, self.attempt)))
         return self._samples
+
+    def _assemble(self, found: AttemptSamples | None) -> TrialSamples:
+        values, log_time_ns = (found or AttemptSamples()).columns()
+        col = dict(zip(joint_sample.FLOAT_FIELDS, values.T, strict=True))
+        n = len(log_time_ns)
+
+        def joints(quantity: str) -> np.ndarray:
+            return np.stack([col[c] for c in joint_columns(quantity)], axis=1).reshape(n, 2, 2)
+
+        ended = self.ended or {}
+        status = ended.get("status", "incomplete") if self.ended else "incomplete"
+        stiffness = ended.get("stiffness") or self.started.get("stiffness")
+        damping = ended.get("damping")
+        return TrialSamples(
+            step=self.step, attempt=self.attempt, status=status, path=self.recording,
+            time_s=col["time_s"], log_time_ns=log_time_ns, angle=joints("angle"),
+            reference=joints("reference"), tracking_error=joints("tracking_error"),
+            torque=joints("torque"), phase=col["phase"],
+            stiffness=None if stiffness is None else np.asarray(stiffness, dtype=float),
+            damping=None if damping is None else np.asarray(damping, dtype=float),
+            cost=ended.get("cost") if status == "completed" else None,
+            discard_s=float(self.started.get("discard_s") or ended.get("discard_s") or 0.0),
+            n_samples_expected=ended.get("n_samples") if status != "incomplete" else None,
+            reason=ended.get("reason"),
+            config=self.run.config if self.run is not None else None)
 
     def release(self) -> None:
         """Forget the samples (a two-day participant's do not all fit comfortably)."""
         self._samples = None
+        if self.run is not None and self is self.run.attempts[-1]:
+            self.run.release()
 
     def missing(self, rate_hz: float) -> str | None:
         """What the recording lacks of this attempt, in one phrase, or None."""
@@ -89,6 +128,19 @@ class Run:
     def rate_hz(self) -> float:
         """The device's sample rate."""
         return float(self.config.get("device", {}).get("rate_hz") or 100.0)
+
+    _samples: dict[tuple[str, int], AttemptSamples] | None = field(default=None, repr=False)
+    _read: bool = field(default=False, repr=False)
+
+    def samples(self) -> dict[tuple[str, int], AttemptSamples] | None:
+        """Every sample of the file by (step, attempt), read once (None: format 1)."""
+        if not self._read:
+            self._samples, self._read = read_samples(self.path), True
+        return self._samples
+
+    def release(self) -> None:
+        """Forget the samples."""
+        self._samples, self._read = None, False
 
     def event_times(self) -> dict[int, int]:
         """Journal seq → log time (ns) of the event in this recording."""
@@ -196,8 +248,9 @@ def load_participant(root: Path) -> Participant:
     if (root / ".lock").exists():
         participant.notes.append(f"{root.name}: a session holds the folder's .lock (running, "
                                  "or killed): exported what is written so far")
+    ends: dict[tuple[str, int], dict[str, Any]] = {}
     for path in list_recordings(root):
-        run = _read_run(root, path)
+        run = _read_run(root, path, ends)
         if run is None:
             participant.notes.append(f"{_rel(path)}: empty (the session was killed as it "
                                      "opened): nothing to export from it")
@@ -206,6 +259,12 @@ def load_participant(root: Path) -> Participant:
             participant.notes.append(f"{_rel(path)}: no summary (the session was killed or "
                                      "its disk filled): exported as far as it reads")
         participant.runs.append(run)
+    completed = {(e["step"], int(e.get("attempt", 1))): e for e in journal
+                 if e["event"] == EventName.trial_completed}
+    for a in participant.attempts():
+        a.ended = ends.get((a.step, a.attempt))
+        if a.ended is None and (a.step, a.attempt) in completed:
+            a.ended = {**completed[(a.step, a.attempt)], "status": "completed"}
     if participant.runs:
         ids = participant.runs[-1].config.get("participant", {}).get("id")
         participant.id = str(ids or root.name)
@@ -217,7 +276,8 @@ def _rel(path: Path) -> str:
     return f"{path.parent.parent.name}/{path.parent.name}/{path.name}"
 
 
-def _read_run(root: Path, path: Path) -> Run | None:
+def _read_run(root: Path, path: Path, ends: dict[tuple[str, int], dict[str, Any]]
+              ) -> Run | None:
     recording = Recording(path)
     config: dict[str, Any] | None = None
     events: list[RecordedMessage] = []
@@ -227,18 +287,24 @@ def _read_run(root: Path, path: Path) -> Run | None:
             config = m.data
         elif m.topic == Topic.EVENTS:
             events.append(m)
-        elif m.topic == Topic.STEPS and m.data["kind"] == "trial" and \
-                m.data["status"] == "started":
+        elif m.topic == Topic.STEPS and m.data["kind"] == "trial":
             d = m.data
-            attempts.append(Attempt(root, d["step"], int(d["attempt"] or 1), int(d["day"]), d,
-                                    m.log_time_ns, path))
+            key = (d["step"], int(d["attempt"] or 0))
+            if d["status"] == "started":
+                attempts.append(Attempt(root, d["step"], key[1], int(d["day"]), d,
+                                        m.log_time_ns, path))
+            else:
+                ends[key] = d
     if config is None:
         return None
     match = _SESSION.search(path.name)
     session = int(match.group(2)) if match else 0
-    return Run(path=path, day=int(config["day"]), session=session,
-               complete=recording.complete, config=config.get("config") or {},
-               started_ns=int(config["started_ns"]), events=events, attempts=attempts)
+    run = Run(path=path, day=int(config["day"]), session=session,
+              complete=recording.complete, config=config.get("config") or {},
+              started_ns=int(config["started_ns"]), events=events, attempts=attempts)
+    for attempt in attempts:
+        attempt.run = run
+    return run
 
 
 def _journaled_not_recorded(participant: Participant) -> list[str]:
