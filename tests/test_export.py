@@ -170,7 +170,7 @@ def test_bids_layout_and_participants(exported: dict[str, tuple[Path, Run]]) -> 
                                                      "recordings/d1-session02.mcap"]
 
 
-@pytest.mark.parametrize("pid", ["S1", "S3"])
+@pytest.mark.parametrize("pid", ["S1", "S2", "S3"])
 def test_bids_samples_and_events_round_trip(study: CLI, exported: dict[str, tuple[Path, Run]],
                                             pid: str) -> None:
     """Every run's samples are the recording's, trial after trial, and its events are the
@@ -285,6 +285,37 @@ def test_a_killed_session_exports_what_it_holds_and_says_what_is_missing(
     # S3 resumed: the killed attempt is aborted and kept beside the completed re-run
     s3 = sorted(p.name for p in (out / "S3").glob("d1-bout1-trial2*"))
     assert s3 == ["d1-bout1-trial2-attempt1-aborted.csv", "d1-bout1-trial2.csv"]
+
+
+def test_a_recording_cut_mid_chunk_exports_as_far_as_it_reads(study: CLI,
+                                                               tmp_path: Path) -> None:
+    """A file torn anywhere (a power cut mid-write): the whole chunks before the cut are
+    exported; the trials the journal completed after it are named as missing."""
+    root = tmp_path / "data" / "quick" / "S1"
+    shutil.copytree(study.participant("S1", "quick"), root)
+    path = root / "recordings" / "d2-session02.mcap"
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) * 2 // 3])  # mid-way through day 2, mid-chunk
+    done = export(tmp_path, "csv", str(root), "--out", str(tmp_path / "out"))
+    assert done.returncode == 0, done.stderr
+    notes = done.stderr.splitlines()
+    assert any("d2-session02.mcap: no summary" in n for n in notes)
+    lost = [n for n in notes if "completed in the journal but in no recording" in n]
+    index = read_csv(tmp_path / "out" / "index.csv")
+    day2 = [r for r in index if r["day"] == "2"]
+    assert day2 and lost and len(day2) + len(lost) >= len(
+        [s for s in completed_steps(root) if s[0].startswith("d2/")])
+    for r in index:
+        trial = load_trial(root, r["step"], int(r["attempt"]))
+        assert int(r["n_samples"]) == len(trial) and r["status"] == trial.status
+
+
+def test_an_output_folder_that_cannot_be_made_is_exit_4(study: CLI, tmp_path: Path) -> None:
+    (tmp_path / "file").write_text("in the way")
+    done = export(tmp_path, "csv", str(study.participant("S1", "quick")), "--out",
+                  str(tmp_path / "file" / "out"))
+    assert done.returncode == 4 and done.stderr.count("\n") == 1, done.stderr
+    assert done.stderr.startswith("hilo-export: storage error: ") and "file" in done.stderr
 
 
 # -- the command's mistakes ------------------------------------------------------------

@@ -39,6 +39,20 @@ if TYPE_CHECKING:
 
 PROG = "hilo-export"
 
+EPILOG = """\
+examples:
+  hilo-export bids data/hilo-gait-training          # -> ./export/hilo-gait-training-bids/
+  hilo-export opensim data/hilo-gait-training/S1    # -> ./export/hilo-gait-training-S1-opensim/
+  hilo-export csv data/quick --out /tmp/quick-csv --participants S1 S2
+  hilo-export bids data/quick --out /tmp/q --force  # replace what is in /tmp/q
+
+exit codes:
+  0    exported (notes on stderr name anything a recording lacks)
+  2    a mistake in the command or the folder (one line; nothing written)
+  4    the output folder cannot be written (one line naming it; nothing left behind)
+  130  interrupted (nothing left behind)
+"""
+
 
 class _Parser(argparse.ArgumentParser):
     """argparse with its errors on one line (no usage block), exit code 2."""
@@ -57,12 +71,11 @@ def parser() -> argparse.ArgumentParser:
                     "MCAP recordings) as a BIDS-motion dataset, OpenSim .mot/.sto files or "
                     "a tidy CSV per trial. The data folder is never written. See "
                     "docs/export.md.",
-        epilog="exit codes: 0 exported (notes on stderr name anything missing), 2 a mistake "
-               "in the command or the folder, 4 the output folder cannot be written, 130 "
-               "interrupted (nothing left behind)")
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EPILOG)
     p.add_argument("format", choices=sorted(FORMATS), metavar="FORMAT",
                    help=f"one of {', '.join(sorted(FORMATS))}")
-    p.add_argument("source", type=Path,
+    p.add_argument("source", type=Path, metavar="FOLDER",
                    help="a study folder <data_dir>/<study>, one participant's folder, or a "
                         "data root holding one study")
     p.add_argument("--out", type=Path, default=None,
