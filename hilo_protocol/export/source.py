@@ -101,10 +101,10 @@ class Attempt:
         got = len(trial)
         if trial.status == "incomplete":
             planned = self.started.get("duration_s")
-            of = f" of {planned:g} s" if planned else ""
+            of = f" of the trial's {planned:g} s" if planned else " of the trial"
             held = trial.time_s[-1] + 1.0 / rate_hz if got else 0.0
-            return (f"{self.step} attempt {self.attempt}: the recording stops {held:.2f} s"
-                    f"{of} into the trial ({got} samples), the rest was never written")
+            return (f"{self.step} attempt {self.attempt}: the recording stops after "
+                    f"{held:.2f} s{of} ({got} samples); the rest was never written")
         if trial.n_samples_expected is not None and got != trial.n_samples_expected:
             return (f"{self.step} attempt {self.attempt}: {got} of "
                     f"{trial.n_samples_expected} samples recorded")
