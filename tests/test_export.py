@@ -310,6 +310,23 @@ def test_a_recording_cut_mid_chunk_exports_as_far_as_it_reads(study: CLI,
         assert int(r["n_samples"]) == len(trial) and r["status"] == trial.status
 
 
+def test_recordings_of_format_1_export_alike(tmp_path: Path) -> None:
+    """A participant recorded by the release before (``/joints`` blocks)."""
+    root = tmp_path / "data" / "old" / "S1"
+    shutil.copytree(Path(__file__).parent / "fixtures" / "recording-v1" / "S1", root)
+    (root / "journal.jsonl").write_bytes(b"")
+    done = export(tmp_path, "csv", str(root), "--out", str(tmp_path / "out"))
+    assert done.returncode == 0, done.stderr
+    index = read_csv(tmp_path / "out" / "index.csv")
+    assert len(index) >= 2
+    for r in index:
+        trial = load_trial(root, r["step"], int(r["attempt"]))
+        rows = read_csv(tmp_path / "out" / r["files"])
+        assert len(rows) == len(trial) == int(r["n_samples"]) > 0
+        assert np.array_equal([float(x["angle_left_hip_rad"]) for x in rows],
+                              trial.angle[:, 0, 0])
+
+
 def test_an_output_folder_that_cannot_be_made_is_exit_4(study: CLI, tmp_path: Path) -> None:
     (tmp_path / "file").write_text("in the way")
     done = export(tmp_path, "csv", str(study.participant("S1", "quick")), "--out",
@@ -329,9 +346,13 @@ def one_line_error(run: Run, *words: str) -> None:
 
 def test_mistakes_are_one_line_and_exit_2(study: CLI, tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
+    (tmp_path / "unrecorded" / "P1").mkdir(parents=True)  # as after record=false
+    (tmp_path / "unrecorded" / "P1" / "journal.jsonl").write_bytes(b"")
     one_line_error(export(tmp_path, "parquet", str(study.data / "quick")), "parquet")
     one_line_error(export(tmp_path, "bids", str(tmp_path / "nowhere")), "no such folder")
     one_line_error(export(tmp_path, "bids", str(tmp_path / "empty")), "empty folder")
+    one_line_error(export(tmp_path, "opensim", str(tmp_path / "unrecorded")),
+                   "nothing to export", "P1: no recordings")
     one_line_error(export(tmp_path, "bids", str(study.data / "quick"), "--out",
                           str(study.data / "quick" / "S1" / "bids")), "overlaps the data")
     one_line_error(export(tmp_path, "csv", str(study.data / "quick"), "--participants", "S9"),

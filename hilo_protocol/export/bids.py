@@ -20,6 +20,7 @@ import numpy as np
 
 from hilo_protocol import __version__
 from hilo_protocol.drivers.base import JOINTS, LEGS
+from hilo_protocol.errors import UserError
 from hilo_protocol.export.source import Participant, Run, Study
 from hilo_protocol.export.tables import number_lines, write_json, write_rows
 from hilo_protocol.export.trials import Report, trained_leg
@@ -71,7 +72,7 @@ def label(text: str) -> str:
     """A BIDS label: the letters and digits of ``text``."""
     out = re.sub(r"[^A-Za-z0-9]", "", text)
     if not out:
-        raise ValueError(f"{text!r} has no letter or digit for a BIDS label")
+        raise UserError(f"{text!r} has no letter or digit for a BIDS label")
     return out
 
 
@@ -112,8 +113,9 @@ def export_bids(study: Study, out: Path) -> Report:
     report.files += 6
     subjects = [label(p.id) for p in study.participants]
     if len(set(subjects)) != len(subjects):
-        raise ValueError(f"participant ids {[p.id for p in study.participants]} give the "
-                         "same BIDS label twice")
+        raise UserError(f"participant ids {', '.join(p.id for p in study.participants)} "
+                        "give the same BIDS label (their letters and digits) twice; export "
+                        "them apart with --participants")
     for participant, sub in zip(study.participants, subjects, strict=True):
         report.notes.extend(participant.notes)
         _participant(participant, sub, task, out, report)

@@ -19,6 +19,7 @@ import argparse
 import logging
 import os
 import shutil
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -149,9 +150,14 @@ def run(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _terminated(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # SIGTERM cleans up as Ctrl-C does
+
+
 def main() -> None:
     """Console-script entry point."""
     logging.basicConfig(level=logging.WARNING, format=f"{PROG}: %(message)s")
+    signal.signal(signal.SIGTERM, _terminated)
     try:
         code = run()
     except UserError as exc:
