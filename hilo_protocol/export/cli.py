@@ -137,7 +137,7 @@ def run(argv: list[str] | None = None) -> int:
     single = len(study.participants) == 1 and (args.source / "journal.jsonl").is_file()
     name = f"{study.name}-{study.participants[0].id}" if single else study.name
     out = args.out if args.out is not None else Path("export") / f"{name}-{args.format}"
-    check_out(out, study.root if not single else args.source, args.force)
+    check_out(out, study.root, args.force)
     report = write_out(out, lambda folder: FORMATS[args.format](study, folder))
     for pid, why in study.skipped:
         print(f"{PROG}: note: skipped {pid}: {why}", file=sys.stderr)
