@@ -123,14 +123,13 @@ class Run:
     started_ns: int  # the session timeline's origin (wall time it opened)
     events: list[RecordedMessage]  # /events, as journaled (with their seq)
     attempts: list[Attempt]
+    _samples: dict[tuple[str, int], AttemptSamples] | None = field(default=None, repr=False)
+    _read: bool = field(default=False, repr=False)
 
     @property
     def rate_hz(self) -> float:
         """The device's sample rate."""
         return float(self.config.get("device", {}).get("rate_hz") or 100.0)
-
-    _samples: dict[tuple[str, int], AttemptSamples] | None = field(default=None, repr=False)
-    _read: bool = field(default=False, repr=False)
 
     def samples(self) -> dict[tuple[str, int], AttemptSamples] | None:
         """Every sample of the file by (step, attempt), read once (None: format 1)."""
