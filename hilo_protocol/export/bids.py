@@ -65,7 +65,7 @@ EVENT_COLUMNS: dict[str, str] = {
 CHANNEL_TYPES = ("ACCEL", "ANGACCEL", "GYRO", "JNTANG", "LATENCY", "MAGN", "MISC", "ORNT",
                  "POS", "VEL")
 
-_UNITS = {"k_hip": "N.m/rad", "k_knee": "N.m/rad", "onset": "s", "duration": "s"}
+_UNITS = {"k_hip": "N.m/rad", "k_knee": "N.m/rad"}
 
 
 def label(text: str) -> str:
