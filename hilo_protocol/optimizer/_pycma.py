@@ -19,7 +19,9 @@ import numpy as np
 # at import time: ~0.7 s of every CLI start, for nothing the optimiser uses. Both are
 # hidden while cma is imported (pycma has its own fallbacks) and visible again after,
 # for modules not yet imported; if the process already has them, nothing changes.
-_HIDDEN = [name for name in ("matplotlib.pyplot", "scipy.stats") if name not in sys.modules]
+# (matplotlib itself too: hiding only its pyplot still imports the package, ~0.2 s).
+_HIDDEN = [name for name in ("matplotlib", "matplotlib.pyplot", "scipy.stats")
+           if name not in sys.modules]
 with warnings.catch_warnings():
     # pycma warns at import time when matplotlib is missing (plotting only); under
     # "warnings as errors" that would make the import itself fail.
