@@ -56,6 +56,8 @@ def exit_codes() -> str:
     if storage is not None:
         codes.append((storage, "the data folder cannot be written (full, read-only, no "
                                "permission); resumable once fixed"))
+    codes.append((errors.EXIT_INTERNAL_ERROR, "internal error (a bug: please report it): "
+                                              "safe state reached; resumable"))
     codes.append((errors.EXIT_INTERRUPTED, "stopped by Ctrl-C or SIGTERM; resumable (rerun "
                                            "the same command)"))
     return "\n".join(f"  {code:<4} {what}" for code, what in sorted(codes))

@@ -103,3 +103,7 @@ EXIT_DEVICE_FAULT = 3
 #: Exit code when the data folder cannot be written (full, read-only, no permission):
 #: safe state reached, nothing durable lost, resumable once the folder is fixed.
 EXIT_STORAGE_ERROR = 4
+#: Exit code after an internal error (a bug in hilo-protocol, not the user's input; BSD's
+#: EX_SOFTWARE): safe state reached, the traceback saved beside the session's config
+#: copy, nothing journaled lost, resumable.
+EXIT_INTERNAL_ERROR = 70

@@ -15,6 +15,7 @@ import os
 import signal
 import socket
 import time
+import traceback
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -46,6 +47,7 @@ from hilo_protocol.engine.progress import Progress, progress_from_events
 from hilo_protocol.engine.trials_table import render_trials_csv, write_trials_csv
 from hilo_protocol.errors import (
     EXIT_DEVICE_FAULT,
+    EXIT_INTERNAL_ERROR,
     EXIT_INTERRUPTED,
     EXIT_STORAGE_ERROR,
     STORAGE_HINT,
@@ -450,6 +452,34 @@ class Session:
                 _stop_safely(engine, driver, f"storage: {error}")
                 engine.emit(EventName.session_interrupted, day=app.day, reason=f"storage: {error}")
             return _storage_stopped(error)
+        except Exception as bug:  # a bug of ours: safe state, journaled, one line, resumable
+            return self._internal_error(engine, driver, bug, session_number)
+
+    def _internal_error(self, engine: Engine, driver: DeviceDriver, bug: Exception,
+                        session_number: int) -> int:
+        """An unexpected exception in the session: the device to its safe state, the cut
+        short trial and ``session_interrupted`` journaled, the traceback saved beside the
+        session's config copy, one line for the operator; :data:`EXIT_INTERNAL_ERROR`."""
+        app = self.prep.app
+        what = f"{type(bug).__name__}: {bug}"
+        name = f"d{app.day}-session{session_number:02d}-error.txt"
+        saved: str | None = f"sessions/{name}"
+        try:
+            atomic_write(self.prep.folder.sessions / name,
+                         "".join(traceback.format_exception(bug)).encode())
+        except Exception:  # the folder itself may be the trouble: the log has it then
+            saved = None
+            log.debug("internal error", exc_info=bug)
+        with critical_section(), contextlib.suppress(StorageError):
+            _stop_safely(engine, driver, f"internal error: {what}")
+            engine.emit(EventName.session_interrupted, day=app.day,
+                        reason=f"internal error: {what}", traceback_file=saved)
+        where = f"the traceback is in {self.prep.folder.root / saved}" if saved else \
+            "the traceback could not be saved"
+        log.error("internal error (a bug in hilo-protocol, not your input): %s — device in "
+                  "safe state, nothing journaled is lost; %s; rerun the same command to "
+                  "resume, and please report it", what, where)
+        return EXIT_INTERNAL_ERROR
 
 
 def _storage_stopped(error: StorageError) -> int:

@@ -1,7 +1,9 @@
 """Named crash points for kill tests: ``HILO_CRASH_AT=name[:n]`` kills the process there.
 
 The process sends itself SIGKILL the ``n``-th time (default 1st) it passes the named
-point, exactly as a power cut would stop it. Unset in normal use; costs one dict lookup.
+point, exactly as a power cut would stop it; ``HILO_CRASH_AT=name:n:raise`` raises
+:class:`InjectedBug` there instead (a bug in the code, for the internal-error path).
+Unset in normal use; costs one dict lookup.
 """
 
 from __future__ import annotations
@@ -12,12 +14,17 @@ import signal
 _counts: dict[str, int] = {}
 
 
-def _target() -> tuple[str, int] | None:
+class InjectedBug(RuntimeError):
+    """What ``HILO_CRASH_AT=name:n:raise`` raises: an unexpected error, as a bug would."""
+
+
+def _target() -> tuple[str, int, bool] | None:
     spec = os.environ.get("HILO_CRASH_AT")
     if not spec:
         return None
-    name, _, n = spec.partition(":")
-    return name, int(n or 1)
+    name, _, rest = spec.partition(":")
+    n, _, how = rest.partition(":")
+    return name, int(n or 1), how == "raise"
 
 
 _TARGET = _target()
@@ -29,4 +36,6 @@ def crashpoint(name: str) -> None:
         return
     _counts[name] = _counts.get(name, 0) + 1
     if _counts[name] == _TARGET[1]:
+        if _TARGET[2]:
+            raise InjectedBug(f"injected at {name} (HILO_CRASH_AT)")
         os.kill(os.getpid(), signal.SIGKILL)
