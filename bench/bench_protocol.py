@@ -3,25 +3,32 @@
 The protocol is ``protocol=paper`` for one simulated participant (``+participant=S1``):
 day 1 then day 2, every trial and break of :func:`hilo_protocol.engine.plan.compile_day`
 (≈ 950 000 samples at 100 Hz). Its real duration is the sum of the plan's step durations
-(trials and breaks); a speed-up is that real duration over a wall time. Three ways, each
-in a fresh data folder:
+(trials and breaks); a speed-up is that real duration over a wall time. Each run in a
+fresh data folder; ``--runs`` alternated runs of every way (default 5), reported as
+median [min–max] with the 1-minute load average at the start of each run beside it (a
+shared machine: the figures move with the load, the ratios less):
 
 1. **CLI** — ``hilo-protocol +participant=S1 day=D console=plain`` in a subprocess per
    day, as a lab runs it, with full-rate MCAP recording; the wall time includes process
    start-up (imports, loading the compiled simulator from numba's cache). The total's
-   speed-up is the figure compared with the 2000× goal. Where the CLI has ``day=all``,
-   both days in one process too.
+   speed-up is the figure compared with the 2000× goal. Also ``day=all`` (both days in
+   one process) and a process per day with ``record=false``.
 2. **In-process** — the same days through :func:`hilo_protocol.engine.session.run_session`
    (the code path the CLI runs, without Hydra's command line and the console), after a
    warm-up day, with the recorder and without it (the session's ``Recorder`` replaced
-   by one that records nothing: there is no config switch for that). Best of
-   ``--repeat`` alternated runs.
-3. **Per trial** — the median time of the protocol's 60-s trials (optimisation) in the
+   by one that records nothing).
+3. **The limit** — in the in-process runs without recording, the seconds spent inside
+   the compiled closed loop (:func:`hilo_protocol.sim.loop.advance_legs`) over both
+   days: what the protocol would cost if nothing but the kernel ran. Every path's wall
+   time is also given as a ratio to it, and the per-process start-up (a CLI day's CPU
+   minus the same day's in-process CPU) beside the CLI rows.
+4. **Per trial** — the median time of the protocol's 60-s trials (optimisation) in the
    in-process run without recording, timed around the driver's ``run_trial``, as a
    ratio against the 60 s of walking each simulates.
 
-    python bench/bench_protocol.py            # CLI twice, in-process 3× each
-    python bench/bench_protocol.py --quick    # CLI once, in-process once each
+    python bench/bench_protocol.py            # 5 alternated runs of each
+    python bench/bench_protocol.py --runs 9
+    python bench/bench_protocol.py --quick    # one run of each
 """
 
 from __future__ import annotations
@@ -89,20 +96,22 @@ def _children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def _cli(folder: Path, day: str) -> tuple[float, float, subprocess.CompletedProcess[str]]:
+def _cli(folder: Path, day: str, *extra: str
+         ) -> tuple[float, float, subprocess.CompletedProcess[str]]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("HILO_")}
     start, start_cpu = time.perf_counter(), _children_cpu()
     proc = subprocess.run([*cli_command(), f"+participant={PARTICIPANT}", f"day={day}",
-                           "console=plain"], cwd=folder, env=env, capture_output=True,
-                          text=True, check=False)
+                           "console=plain", *extra], cwd=folder, env=env,
+                          capture_output=True, text=True, check=False)
     return time.perf_counter() - start, _children_cpu() - start_cpu, proc
 
 
-def run_cli(folder: Path) -> Times:
-    """Wall and CPU seconds of each day run by the CLI in a subprocess (recording on)."""
+def run_cli(folder: Path, *extra: str) -> Times:
+    """Wall and CPU seconds of each day run by the CLI in a subprocess (recording on
+    unless ``extra`` says ``record=false``)."""
     wall, cpu = {}, {}
     for day in DAYS:
-        wall[day], cpu[day], proc = _cli(folder, str(day))
+        wall[day], cpu[day], proc = _cli(folder, str(day), *extra)
         if proc.returncode != 0:
             raise SystemExit(f"CLI day {day} failed ({proc.returncode}):\n{proc.stderr}")
     return wall, cpu
@@ -178,74 +187,147 @@ def run_in_process(folder: Path, record: bool) -> Times:
     return wall, cpu
 
 
+@contextlib.contextmanager
+def timed_kernel(seconds: list[float]) -> Iterator[None]:
+    """Add the wall seconds of every call of the compiled closed loop to ``seconds[0]``."""
+    from hilo_protocol.sim import loop
+
+    original = loop.advance_legs
+
+    def advance_legs(*args: Any) -> None:
+        start = time.perf_counter()
+        original(*args)
+        seconds[0] += time.perf_counter() - start
+
+    loop.advance_legs = advance_legs  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        loop.advance_legs = original  # type: ignore[assignment]
+
+
+def load() -> float:
+    """The 1-minute load average now."""
+    return os.getloadavg()[0]
+
+
+class Figures:
+    """The runs of one way: total wall and CPU seconds, and the load at each start."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+        self.loads: list[float] = []
+
+    def add(self, wall: float, cpu: float, load_at_start: float) -> None:
+        """One run's figures."""
+        self.wall.append(wall)
+        self.cpu.append(cpu)
+        self.loads.append(load_at_start)
+
+    def add_times(self, times: Times, load_at_start: float) -> None:
+        """One run's figures, from per-day times."""
+        self.add(sum(times[0].values()), sum(times[1].values()), load_at_start)
+
+    @property
+    def median(self) -> float:
+        """Median wall seconds."""
+        return statistics.median(self.wall)
+
+    def row(self, real: float, limit: float | None, note: str = "") -> str:
+        """``name  wall median [min–max]  CPU  speed-up  × the limit  load``."""
+        w = self.wall
+        spread = f"[{min(w):.2f}–{max(w):.2f}]" if len(w) > 1 else ""
+        versus = f"  {self.median / limit:5.1f}× the kernel" if limit else ""
+        return (f"  {self.name:<34} {self.median:6.2f} s {spread:<13} CPU "
+                f"{statistics.median(self.cpu):6.2f} s  speed-up {real / self.median:6,.0f}×"
+                f"{versus}  load {statistics.median(self.loads):4.1f}{note}")
+
+
 def best(runs: list[Times]) -> Times:
     """The run of least total wall time."""
     return min(runs, key=lambda t: sum(t[0].values()))
-
-
-def line(name: str, times: Times, real: dict[int, float]) -> float:
-    """Print one row of day times and the speed-up; return the total wall seconds."""
-    wall, cpu = times
-    total = sum(wall.values())
-    days = "  ".join(f"day {d} {wall[d]:5.2f} s" for d in DAYS)
-    print(f"{name:<28} {days}  total {total:5.2f} s (CPU {sum(cpu.values()):5.2f} s)  "
-          f"speed-up {sum(real.values()) / total:6.0f}×")
-    return total
 
 
 def main() -> None:
     """Run the benchmark and print its figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="one run of each")
-    parser.add_argument("--repeat", type=int, default=None,
-                        help="alternated in-process runs of each (default 3, --quick 1)")
+    parser.add_argument("--runs", type=int, default=None,
+                        help="alternated runs of each way (default 5, --quick 1)")
     parser.add_argument("--no-cli", action="store_true", help="skip the CLI subprocesses")
     args = parser.parse_args()
-    repeat = args.repeat or (1 if args.quick else 3)
-    cli_runs = 0 if args.no_cli else (1 if args.quick else 2)
+    runs = args.runs or (1 if args.quick else 5)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        real, walking = real_duration(app_for(root / "unused", 1))
+        real_days, walking = real_duration(app_for(root / "unused", 1))
+        real = sum(real_days.values())
         print(f"protocol: {PARTICIPANT}, days {DAYS[0]}–{DAYS[-1]}; real duration "
-              + ", ".join(f"day {d} {real[d]:,.0f} s" for d in DAYS)
-              + f", total {sum(real.values()):,.0f} s ({sum(real.values()) / 3600:.2f} h; "
+              + ", ".join(f"day {d} {real_days[d]:,.0f} s" for d in DAYS)
+              + f", total {real:,.0f} s ({real / 3600:.2f} h; "
               f"{walking:,.0f} s walking = {walking * 100:,.0f} samples at 100 Hz)")
-        print(f"goal: {GOAL:,.0f}× → both days in ≤ {sum(real.values()) / GOAL:.2f} s\n")
+        print(f"goal: {GOAL:,.0f}× → both days in ≤ {real / GOAL:.2f} s; {runs} alternated "
+              f"runs of each, median [min–max], 1-min load average at each start "
+              f"({os.cpu_count()} CPUs)\n")
 
-        cli: list[Times] = []
-        cli_all: list[tuple[float, float]] = []
-        for r in range(cli_runs):
-            folder = root / f"cli{r}"
-            folder.mkdir()
-            cli.append(run_cli(folder))
-            (root / f"all{r}").mkdir()
-            one = run_cli_all(root / f"all{r}")
-            if one is not None:
-                cli_all.append(one)
-
-        run_in_process(root / "warm-up", record=False)  # imports, compiled kernel, caches
-        with_rec: list[Times] = []
-        without: list[Times] = []
+        cli, cli_all, cli_norec = (Figures("CLI, a process per day, recording"),
+                                   Figures("CLI, day=all, recording"),
+                                   Figures("CLI, a process per day, record=false"))
+        cli_day_cpu: list[Times] = []
+        rec, norec = Figures("in-process, recording"), Figures("in-process, no recording")
+        in_day_cpu: list[Times] = []
+        kernel: list[float] = []
         trial_s: list[float] = []
-        for r in range(repeat):
-            with_rec.append(run_in_process(root / f"rec{r}", record=True))
-            with timed_trials(trial_s if r == 0 else []):
-                without.append(run_in_process(root / f"norec{r}", record=False))
+        run_in_process(root / "warm-up", record=False)  # imports, compiled kernel, caches
+        for r in range(runs):
+            if not args.no_cli:
+                folder = root / f"cli{r}"
+                folder.mkdir()
+                at = load()
+                times = run_cli(folder)
+                cli.add_times(times, at)
+                cli_day_cpu.append(times)
+                (root / f"all{r}").mkdir()
+                at = load()
+                one = run_cli_all(root / f"all{r}")
+                if one is not None:
+                    cli_all.add(*one, at)
+                (root / f"clinorec{r}").mkdir()
+                at = load()
+                cli_norec.add_times(run_cli(root / f"clinorec{r}", "record=false"), at)
+            at = load()
+            rec.add_times(run_in_process(root / f"rec{r}", record=True), at)
+            spent = [0.0]
+            at = load()
+            with timed_trials(trial_s if r == 0 else []), timed_kernel(spent):
+                times = run_in_process(root / f"norec{r}", record=False)
+            norec.add_times(times, at)
+            in_day_cpu.append(times)
+            kernel.append(spent[0])
 
-        if cli:
-            print(f"CLI, a process per day (best of {cli_runs}), recording on:")
-            total = line("  day=1, then day=2", best(cli), real)
-            verdict = "meets" if sum(real.values()) / total >= GOAL else "misses"
-            print(f"  → {verdict} the {GOAL:,.0f}× goal")
-            if cli_all:
-                wall, cpu = min(cli_all)
-                print(f"  {'day=all (one process)':<26} {'':31}total {wall:5.2f} s "
-                      f"(CPU {cpu:5.2f} s)  speed-up {sum(real.values()) / wall:6.0f}×")
+        limit = statistics.median(kernel)
+        print(f"the limit: the compiled closed loop alone, both days {limit:.2f} s "
+              f"[{min(kernel):.2f}–{max(kernel):.2f}] = {real / limit:,.0f}× real time\n")
+        if cli.wall:
+            per_day = [sum(c[1][d] for c in cli_day_cpu) / len(cli_day_cpu)
+                       - sum(t[1][d] for t in in_day_cpu) / len(in_day_cpu) for d in DAYS]
+            print("CLI (a process per day: start-up per process = a CLI day's CPU − the "
+                  "same day's in-process CPU, "
+                  + ", ".join(f"day {d} {s:.2f} s" for d, s in zip(DAYS, per_day, strict=True))
+                  + "):")
+            print(cli.row(real, limit))
+            print(f"    → {'meets' if real / cli.median >= GOAL else 'misses'} the "
+                  f"{GOAL:,.0f}× goal")
+            if cli_all.wall:
+                print(cli_all.row(real, limit))
+            print(cli_norec.row(real, limit))
             print()
-        print(f"in-process run_session (best of {repeat}, after a warm-up day):")
-        rec_total = line("  with MCAP recording", best(with_rec), real)
-        none_total = line("  without recording", best(without), real)
-        print(f"  recording overhead ratio (with / without): {rec_total / none_total:.2f}\n")
+        print("in-process run_session (after a warm-up day):")
+        print(rec.row(real, limit))
+        print(norec.row(real, limit))
+        print(f"  recording overhead ratio (with / without, medians): "
+              f"{rec.median / norec.median:.2f}\n")
         median_ms = 1000.0 * statistics.median(trial_s)
         print(f"per 60-s trial (driver.run_trial, no recording; median of {len(trial_s)}): "
               f"{median_ms:.2f} ms = {median_ms / 60_000.0:.6f} of the 60 s it simulates "
