@@ -346,7 +346,16 @@ class MultirunReport(Callback):
     """
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
-        """Clear what a previous sweep left in the same sweep folder; catch Ctrl-C."""
+        """Clear what a previous sweep left in the same sweep folder; catch Ctrl-C.
+
+        On SLURM (hydra/launcher=slurm), set submitit up for the cluster first: a
+        cluster without accounting is followed with squeue (hilo_protocol.slurm_watch).
+        """
+        if "SlurmLauncher" in str(OmegaConf.select(config, "hydra.launcher._target_",
+                                                   default="")):
+            from hilo_protocol import slurm_watch
+
+            slurm_watch.install()
         sweep = Path(str(config.hydra.sweep.dir))
         for old in [*sweep.glob(f"*/{JOB_RESULT}"), sweep / STOP_FILE]:
             old.unlink(missing_ok=True)

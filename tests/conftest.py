@@ -11,11 +11,14 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, settings
+
+from tests.slurm_cluster import ClusterUnavailable, SlurmCluster
 
 settings.register_profile("hilo", deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
@@ -69,3 +72,27 @@ class CLI:
 def cli(tmp_path: Path) -> CLI:
     """A CLI runner in an empty temporary folder (not the repository)."""
     return CLI(tmp_path)
+
+
+@pytest.fixture(scope="session")
+def slurm_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SlurmCluster]:
+    """A private single-node SLURM (munged, slurmctld, slurmd) for the test session.
+
+    Skipped where slurm-wlm and munge are not installed or cannot start (not root, ...);
+    under CI (``CI=true``, .ci/run installs them) that fails instead. Every process it
+    started — daemons, job steps, jobs — is ended afterwards, also when a test failed.
+    """
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher",
+                        reason="hydra/launcher=slurm needs the slurm extra")
+    cluster = SlurmCluster(tmp_path_factory.mktemp("slurm"))
+    try:
+        cluster.start()
+    except ClusterUnavailable as exc:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"the test SLURM cluster did not start, but CI must run the SLURM "
+                        f"tests (.ci/run installs slurm-wlm and munge): {exc}")
+        pytest.skip(f"no test SLURM cluster: {exc}")
+    try:
+        yield cluster
+    finally:
+        cluster.stop()
