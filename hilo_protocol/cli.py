@@ -336,6 +336,12 @@ def _stop_multirun(sweep: Path) -> Any:
     return handler
 
 
+def _on_slurm(config: DictConfig) -> bool:
+    """Whether the multirun's launcher is hydra-submitit-launcher's SLURM launcher."""
+    target = OmegaConf.select(config, "hydra.launcher._target_", default="")
+    return str(target).endswith("SlurmLauncher")
+
+
 class MultirunReport(Callback):
     """Hydra callback (``hydra.callbacks`` in conf/config.yaml): the multirun's outcome.
 
@@ -349,14 +355,15 @@ class MultirunReport(Callback):
         """Clear what a previous sweep left in the same sweep folder; catch Ctrl-C.
 
         On SLURM (hydra/launcher=slurm), set submitit up for the cluster first: a
-        cluster without accounting is followed with squeue (hilo_protocol.slurm_watch).
+        cluster without accounting is followed with squeue (hilo_protocol.slurm_watch),
+        and a job lost without a result is a failed job (hilo_protocol.slurm_lost).
         """
-        if "SlurmLauncher" in str(OmegaConf.select(config, "hydra.launcher._target_",
-                                                   default="")):
-            from hilo_protocol import slurm_watch
+        sweep = Path(str(config.hydra.sweep.dir))
+        if _on_slurm(config):
+            from hilo_protocol import slurm_lost, slurm_watch
 
             slurm_watch.install()
-        sweep = Path(str(config.hydra.sweep.dir))
+            slurm_lost.install(sweep)
         for old in [*sweep.glob(f"*/{JOB_RESULT}"), sweep / STOP_FILE]:
             old.unlink(missing_ok=True)
         _MAIN_HANDLERS.update(_catch_stop_signals(_stop_multirun(sweep)))
@@ -364,6 +371,10 @@ class MultirunReport(Callback):
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         """Summarise the jobs on stderr and set the exit code."""
         global _MULTIRUN_EXIT
+        if _on_slurm(config):
+            from hilo_protocol import slurm_lost
+
+            slurm_lost.uninstall()
         for signum, handler in _MAIN_HANDLERS.items():
             signal.signal(signum, handler)
         _MAIN_HANDLERS.clear()

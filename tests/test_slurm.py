@@ -221,3 +221,24 @@ def test_the_same_participant_in_two_slurm_sweeps_is_refused(slurm: SlurmCLI,
     assert "1 job done" in err
     assert_complete(slurm, "V2")
     assert trials(slurm, "V2") == trials(one_at_a_time, "V2")
+
+
+def test_a_job_killed_without_a_result_is_listed_and_resumes(slurm: SlurmCLI,
+                                                             one_at_a_time: CLI) -> None:
+    args = [*SLURM, "participant.seed=3", *QUICK]
+    # the job's process dies (SIGKILL, as the OOM killer would) after its third trial:
+    # submitit gets no result from it
+    killed = slurm.run(*args, HILO_CRASH_AT="journal.after.trial_completed:3")
+    assert killed.returncode == 1, killed.stderr[-3000:]
+    assert "Traceback" not in killed.stderr
+    assert "1 of 1 job failed" in killed.stderr
+    line = next(x for x in killed.stderr.splitlines() if x.startswith("  #0 "))
+    assert "participant.seed=3 protocol=quick day=all: exit 1: SLURM job " in line
+    assert "ended without a result (state FAILED: " in line
+    assert line.endswith("resumable: rerun the same command")
+    assert journal_kinds(slurm, "V3").count("trial_completed") == 3
+    run = slurm.run(*args)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "1 job done" in run.stderr
+    assert_complete(slurm, "V3")
+    assert trials(slurm, "V3") == trials(one_at_a_time, "V3")
