@@ -210,12 +210,15 @@ PartitionName={self.partition} Nodes=ALL Default=YES MaxTime=INFINITE State=UP
                     os.killpg(daemon.pid, signal.SIGKILL)
                 daemon.wait(timeout=15)
         self._daemons.clear()
-        for pid in self.leftover_processes():  # slurmstepd and the jobs it ran
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 15
+        while (left := self.leftover_processes()) and time.monotonic() < deadline:
+            for pid in left:  # slurmstepd and the jobs it ran
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+            time.sleep(0.1)
 
     def leftover_processes(self) -> list[int]:
-        """Processes (other than this one) whose environment names this cluster's config."""
+        """Live processes (not this one) whose environment names this cluster's config."""
         marker = f"SLURM_CONF={self.conf}".encode()
         found = []
         for proc in Path("/proc").iterdir():
