@@ -72,16 +72,17 @@ def stopped(pid: int) -> bool:
 def freeze_mid_trial(cli: SlurmCLI, pid: str, proc: subprocess.Popen[str]) -> int:
     """Stop (SIGSTOP) the participant's job process while one of its trials is running.
 
-    Its process id is the journal's (session_started). SLURM does not know: a scancel
-    then sends it SIGCONT and SIGTERM as to any running job, with KillWait to stop.
+    Its process id is the journal's (session_started); SLURM does not see the stop, and
+    SIGCONT lets the job go on. Returns that process id.
     """
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         kinds = journal_kinds(cli, pid)
-        if kinds and kinds[-1] == "trial_started" and kinds.count("trial_completed") >= 2:
+        if kinds and kinds[-1] == "trial_started":
             job_pid = next(e["pid"] for e in events(cli, pid) if e["event"] == "session_started")
             os.kill(job_pid, signal.SIGSTOP)
             while not stopped(job_pid):
+                assert time.monotonic() < deadline, f"process {job_pid} did not stop"
                 time.sleep(0.01)
             if journal_kinds(cli, pid)[-1] == "trial_started":  # still in that trial
                 return job_pid
