@@ -100,9 +100,10 @@ def running_job(cluster: SlurmCluster) -> str:
 
 
 def final_state(cluster: SlurmCluster, job: str) -> str:
-    """The job's state once SLURM has finished ending it (not COMPLETING any more)."""
+    """The job's state once SLURM has finished ending it: not RUNNING nor COMPLETING any
+    more (its result file is written before its last lines run and slurmstepd reports)."""
     deadline = time.monotonic() + 120
-    while (state := dict(cluster.jobs())[job]) == "COMPLETING" \
+    while (state := dict(cluster.jobs())[job]) in ("RUNNING", "COMPLETING") \
             and time.monotonic() < deadline:
         time.sleep(0.2)
     return state
