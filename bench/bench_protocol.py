@@ -20,8 +20,9 @@ shared machine: the figures move with the load, the ratios less):
 3. **The limit** — in the in-process runs without recording, the seconds spent inside
    the compiled closed loop (:func:`hilo_protocol.sim.loop.advance_legs`) over both
    days: what the protocol would cost if nothing but the kernel ran. Every path's wall
-   time is also given as a ratio to it, and the per-process start-up (a CLI day's CPU
-   minus the same day's in-process CPU) beside the CLI rows.
+   time is also given as a ratio to it, and the per-process start-up (a ``record=false``
+   CLI day's CPU minus the same day's in-process CPU without recording) beside the CLI
+   rows.
 4. **Per trial** — the median time of the protocol's 60-s trials (optimisation) in the
    in-process run without recording, timed around the driver's ``run_trial``, as a
    ratio against the 60 s of walking each simulates.
@@ -285,9 +286,7 @@ def main() -> None:
                 folder = root / f"cli{r}"
                 folder.mkdir()
                 at = load()
-                times = run_cli(folder)
-                cli.add_times(times, at)
-                cli_day_cpu.append(times)
+                cli.add_times(run_cli(folder), at)
                 (root / f"all{r}").mkdir()
                 at = load()
                 one = run_cli_all(root / f"all{r}")
@@ -295,7 +294,9 @@ def main() -> None:
                     cli_all.add(*one, at)
                 (root / f"clinorec{r}").mkdir()
                 at = load()
-                cli_norec.add_times(run_cli(root / f"clinorec{r}", "record=false"), at)
+                times = run_cli(root / f"clinorec{r}", "record=false")
+                cli_norec.add_times(times, at)
+                cli_day_cpu.append(times)
             at = load()
             rec.add_times(run_in_process(root / f"rec{r}", record=True), at)
             spent = [0.0]
@@ -312,8 +313,8 @@ def main() -> None:
         if cli.wall:
             per_day = [sum(c[1][d] for c in cli_day_cpu) / len(cli_day_cpu)
                        - sum(t[1][d] for t in in_day_cpu) / len(in_day_cpu) for d in DAYS]
-            print("CLI (a process per day: start-up per process = a CLI day's CPU − the "
-                  "same day's in-process CPU, "
+            print("CLI (a process per day: start-up per process = a record=false CLI day's "
+                  "CPU − the same day's in-process CPU without recording, "
                   + ", ".join(f"day {d} {s:.2f} s" for d, s in zip(DAYS, per_day, strict=True))
                   + "):")
             print(cli.row(real, limit))
