@@ -39,24 +39,28 @@ DEFAULT_ERROR_RATE_CUTOFF_HZ = 8.0
 def dead_band(error: np.ndarray, radius: float) -> np.ndarray:
     """Eq. 3: zero inside ``±radius``, shifted towards zero by ``radius`` outside."""
     error = np.asarray(error, dtype=float)
-    return np.where(error > radius, error - radius,
-                    np.where(error < -radius, error + radius, 0.0))
+    shifted: np.ndarray = np.where(error > radius, error - radius,
+                                   np.where(error < -radius, error + radius, 0.0))
+    return shifted
 
 
 def damping(stiffness: np.ndarray, critical_damping: float) -> np.ndarray:
     """Eq. 5: ``B = c_cr · √K`` (stiffness below zero is treated as zero)."""
-    return critical_damping * np.sqrt(np.maximum(np.asarray(stiffness, dtype=float), 0.0))
+    b: np.ndarray = critical_damping * np.sqrt(np.maximum(np.asarray(stiffness, dtype=float), 0.0))
+    return b
 
 
 def assistance_torque(stiffness: np.ndarray, damping_: np.ndarray, error: np.ndarray,
                       error_rate: np.ndarray) -> np.ndarray:
     """Eq. 4: ``u_r = K·Δq + B·Δq̇`` for diagonal ``K`` and ``B``."""
-    return np.asarray(stiffness) * error + np.asarray(damping_) * error_rate
+    torque: np.ndarray = np.asarray(stiffness) * error + np.asarray(damping_) * error_rate
+    return torque
 
 
 def saturate(torque: np.ndarray, limit: float) -> np.ndarray:
     """Clip assistance torque to ``±limit`` Nm."""
-    return np.clip(torque, -limit, limit)
+    clipped: np.ndarray = np.clip(torque, -limit, limit)
+    return clipped
 
 
 def error_rate_gain(cutoff_hz: float, rate_hz: float) -> float:
@@ -73,7 +77,8 @@ def filtered_error_rate(error: np.ndarray, previous_error: np.ndarray,
                         previous_rate: np.ndarray, dt: float, gain: float) -> np.ndarray:
     """``Δq̇_n = Δq̇_{n−1} + α·((Δq_n − Δq_{n−1})/dt − Δq̇_{n−1})``."""
     raw = (np.asarray(error, dtype=float) - previous_error) / dt
-    return previous_rate + gain * (raw - previous_rate)
+    rate: np.ndarray = previous_rate + gain * (raw - previous_rate)
+    return rate
 
 
 @dataclass(frozen=True)

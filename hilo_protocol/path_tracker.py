@@ -156,7 +156,8 @@ class PathTracker:
     def position(self, q: np.ndarray) -> np.ndarray:
         """Where along the path (in vertices, ``[0, M)``) the closest point of each pose is."""
         _, seg, t = self.closest(q)
-        return np.mod(seg + t, self.size)
+        along: np.ndarray = np.mod(seg + t, self.size)
+        return along
 
     def brute_force(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The same answer by projecting every pose on every segment (for tests)."""

@@ -36,7 +36,9 @@ def fourier_series(phase: np.ndarray, a0: float, a: list[float], b: list[float])
     phase = np.asarray(phase, dtype=float)
     k = np.arange(1, len(a) + 1)
     angle = 2.0 * np.pi * np.multiply.outer(phase, k)
-    return a0 + np.cos(angle) @ np.asarray(a, float) + np.sin(angle) @ np.asarray(b, float)
+    series: np.ndarray = (a0 + np.cos(angle) @ np.asarray(a, float)
+                          + np.sin(angle) @ np.asarray(b, float))
+    return series
 
 
 @dataclass(frozen=True)
@@ -66,7 +68,8 @@ class ReferencePath:
         i0 = np.floor(pos).astype(int) % self.size
         i1 = (i0 + 1) % self.size
         frac = (pos - np.floor(pos))[..., None]
-        return self.points[i0] * (1.0 - frac) + self.points[i1] * frac
+        pose: np.ndarray = self.points[i0] * (1.0 - frac) + self.points[i1] * frac
+        return pose
 
     def closest_point(self, q: np.ndarray) -> np.ndarray:
         """The point of the path closest to each pose ``q`` (..., 2) [rad].

@@ -318,8 +318,8 @@ def step_prompt(prompts: list[PromptPoint], plan: DayPlan, step: Step) -> str | 
         point, text = PromptPoint.familiarisation, "start familiarisation"
     elif step.phase == Phase.optimisation and step.trial == 1:
         point, text = PromptPoint.bout, f"start bout {step.bout}"
-    elif step.phase == Phase.validation and step.is_trial and step.id.endswith(
-            f"round{step.round}/{plan.validation_order[step.round - 1][0]}"):
+    elif (step.phase == Phase.validation and step.is_trial and step.round is not None
+          and step.id.endswith(f"round{step.round}/{plan.validation_order[step.round - 1][0]}")):
         point, text = PromptPoint.validation, f"start validation round {step.round}"
     elif step.phase == Phase.final:
         point, text = PromptPoint.final, "start the final trial"

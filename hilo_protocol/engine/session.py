@@ -21,7 +21,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 from omegaconf import OmegaConf
 
@@ -33,9 +33,9 @@ from hilo_protocol.config.schema import AppConfig
 from hilo_protocol.drivers import create_driver, driver_class
 from hilo_protocol.drivers.base import DeviceContext, DeviceDriver, DeviceLimits
 from hilo_protocol.engine.drift import diff_settings, optimisation_settings
-from hilo_protocol.engine.engine import Engine, EngineParts, Observer
+from hilo_protocol.engine.engine import Engine, EngineParts
 from hilo_protocol.engine.identity import check_journal_owner
-from hilo_protocol.engine.observers import Subscriber
+from hilo_protocol.engine.observers import Observer, Subscriber
 from hilo_protocol.engine.operator import AutoOperator, Operator
 from hilo_protocol.engine.optimizer_state import (
     SnapshotOwner,
@@ -104,6 +104,11 @@ def optimizer_settings(app: AppConfig) -> OptimizerSettings:
                              surrogate_after=o.surrogate_after)
 
 
+def session_day(app: AppConfig) -> int:
+    """The session's day, a number: ``day=all`` is expanded into days before a session."""
+    return cast(int, app.day)
+
+
 def prepare(app: AppConfig, check_earlier_days: bool = True) -> Prepared:
     """Check everything that can be refused, reading but never writing.
 
@@ -125,8 +130,9 @@ def prepare(app: AppConfig, check_earlier_days: bool = True) -> Prepared:
         dict(app.device.options), DeviceLimits.from_config(app.device.limits), app.realtime,
         app.device.rate_hz)
     progress = progress_from_events(events)
-    plan = compile_day(app.protocol, app.participant.id, app.day, app.optimizer.popsize)
-    for earlier in range(1, app.day) if check_earlier_days else ():
+    day = session_day(app)
+    plan = compile_day(app.protocol, app.participant.id, day, app.optimizer.popsize)
+    for earlier in range(1, day) if check_earlier_days else ():
         if earlier not in progress.days_completed:
             raise UserError(
                 f"day {app.day} cannot start for {app.participant.id}: day {earlier} is not "
@@ -136,7 +142,7 @@ def prepare(app: AppConfig, check_earlier_days: bool = True) -> Prepared:
     drift: list[str] = []
     if progress.first_session is not None:
         drift = diff_settings(progress.first_session.get("settings", {}), settings)
-        journaled_plan = progress.plans.get(app.day)
+        journaled_plan = progress.plans.get(day)
         if journaled_plan is not None and journaled_plan["steps"] != [s.id for s in plan.steps]:
             drift.append(f"plan of day {app.day}: steps differ from the journaled plan")
     if drift and not app.accept_config_change:
@@ -148,7 +154,7 @@ def prepare(app: AppConfig, check_earlier_days: bool = True) -> Prepared:
     return Prepared(app, folder, path, plan, progress, settings, drift, path_file)
 
 
-def _make_driver(app: AppConfig, path: ReferencePath, clock: Clock):
+def _make_driver(app: AppConfig, path: ReferencePath, clock: Clock) -> DeviceDriver:
     context = DeviceContext(
         participant_id=app.participant.id, participant_seed=app.participant.seed,
         trained_leg=str(app.participant.trained_leg), reference_path=path,
@@ -367,10 +373,10 @@ class Session:
         session_number = progress_from_events(journal.events).sessions + 1
         if not app.record:  # rehearsals of many virtual participants: no MCAP file
             return self._run(journal, observers, operator, session_number)
-        recorder = Recorder(recording_path(prep.folder.recordings, app.day, session_number),
+        recorder = Recorder(recording_path(prep.folder.recordings, prep.plan.day, session_number),
                             config_yaml=OmegaConf.to_yaml(OmegaConf.structured(app)),
                             plan=prep.plan, participant=app.participant.id,
-                            study=app.protocol.name, day=app.day, history=journal.events)
+                            study=app.protocol.name, day=prep.plan.day, history=journal.events)
         try:
             critical = Subscriber(recorder, "recorder", critical=True)  # observers.py
             code = self._run(journal, [*observers, critical], operator, session_number)
@@ -424,7 +430,7 @@ class Session:
                             duration_s=prep.plan.duration_s)
             _resume_bookkeeping(engine, prep)
             _catch_up_trials_csv(table, journal.events)
-            driver.start_day(app.day, progress.device_state)
+            driver.start_day(prep.plan.day, progress.device_state)
             engine.run()
             after_trial(journal.events)
             if self.lsl is not None:  # again at the end: the two clocks' drift over the day
@@ -505,10 +511,11 @@ def _stop_safely(engine: Engine, driver: object, reason: str) -> None:
     finally:
         step = engine.current_step
         progress = engine.progress
-        if step is not None and progress.pending_start(step.id) is not None:
+        pending = progress.pending_start(step.id) if step is not None else None
+        if step is not None and pending is not None:
             if step.is_trial:
                 engine.emit(EventName.trial_aborted, step=step.id, day=step.day,
-                            attempt=progress.pending_start(step.id).get("attempt", 1),
+                            attempt=pending.get("attempt", 1),
                             reason=reason)
             else:
                 engine.emit(EventName.break_interrupted, step=step.id, day=step.day, reason=reason,

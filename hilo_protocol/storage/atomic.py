@@ -41,14 +41,14 @@ def critical_section() -> Iterator[None]:
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)  # held signals arrive (noted)
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)  # type: ignore[arg-type]
-        for signum in dict.fromkeys(pending):
-            handler = previous.get(signum)
+        for number, handler in previous.items():
+            signal.signal(number, handler)  # type: ignore[arg-type]
+        for number in dict.fromkeys(pending):
+            handler = previous.get(number)
             if callable(handler):
-                handler(signum, None)
+                handler(number, None)
             elif handler == signal.SIG_DFL:
-                os.kill(os.getpid(), signum)
+                os.kill(os.getpid(), number)
 
 
 def fsync_dir(folder: Path) -> None:
