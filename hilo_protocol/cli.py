@@ -62,7 +62,7 @@ from hilo_protocol.storage.lock import ParticipantLocked
 
 if TYPE_CHECKING:
     from hilo_protocol.config.schema import AppConfig
-    from hilo_protocol.engine.engine import Observer
+    from hilo_protocol.engine.observers import Observer
 
 log = logging.getLogger("hilo_protocol")
 
@@ -131,7 +131,7 @@ def in_worker() -> bool:
 
 def _run_plain(app: AppConfig, observers: list[Observer] | None = None) -> int:
     from hilo_protocol.console.summary import day_summary
-    from hilo_protocol.engine.session import run_session
+    from hilo_protocol.engine.session import run_session, session_day
     from hilo_protocol.storage.folder import ParticipantFolder
     from hilo_protocol.storage.journal import read_journal
 
@@ -141,7 +141,7 @@ def _run_plain(app: AppConfig, observers: list[Observer] | None = None) -> int:
     events = read_journal(folder.journal).events
     if events:
         print_summary_lines(day_summary(events, app.protocol.name, app.participant.id,
-                                        app.day, folder.root).lines())
+                                        session_day(app), folder.root).lines())
     return code
 
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
+import numpy.typing as npt
 
 
 class Normalisation(StrEnum):
@@ -53,7 +54,7 @@ class TrialCost:
         return self.effort + self.tracking + self.stiffness
 
 
-def kept_samples(time_s: np.ndarray, discard_s: float) -> np.ndarray:
+def kept_samples(time_s: npt.ArrayLike, discard_s: float) -> np.ndarray:
     """Boolean mask of the samples after the first ``discard_s`` seconds of a trial."""
     return np.asarray(time_s, dtype=float) >= discard_s - 1e-9
 

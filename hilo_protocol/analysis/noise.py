@@ -47,15 +47,17 @@ def noise(units: pd.DataFrame) -> pd.DataFrame:
                 continue
             used = days if day == "both" else [day]
             sd = _pooled_sd(cells)
+            mean_cost = float(cells["cost"].mean())
             row: dict[str, object] = {
                 "participant": participant, "day": str(day),
                 "rounds": int(cells["n"].min()) if len(cells) else 0,
                 "sd_within": sd,
-                "mean_cost": float(cells["cost"].mean()),
+                "mean_cost": mean_cost,
             }
-            row["cv_within"] = sd / row["mean_cost"] if row["mean_cost"] else np.nan
+            row["cv_within"] = sd / mean_cost if mean_cost else np.nan
             for a, b in PAIRS:
-                means, var = [], 0.0
+                means: list[float] = []
+                var = 0.0
                 for d in used:
                     ca = cells[(cells["day"] == d) & (cells["condition"] == a)]
                     cb = cells[(cells["day"] == d) & (cells["condition"] == b)]

@@ -23,7 +23,7 @@ from hilo_protocol.console.state import SessionView
 from hilo_protocol.console.summary import day_summary
 from hilo_protocol.console.view import screen
 from hilo_protocol.drivers.base import SampleBlock
-from hilo_protocol.engine.engine import Observer
+from hilo_protocol.engine.observers import Observer
 from hilo_protocol.engine.plan import DayPlan, Step
 from hilo_protocol.storage.journal import Event, read_journal
 
@@ -132,13 +132,13 @@ def run_live(app: AppConfig, force_terminal: bool = False,
         keys = sys.stdin.fileno() if sys.stdin is not None and sys.stdin.isatty() else None
         live = LiveConsole(app, prep.plan, read_journal(prep.folder.journal).events,
                            str(prep.folder.root), console, keys_fd=keys)
-        live.view.feedback_url = next((o.url for o in observers or []
-                                       if getattr(o, "url", None)), None)
+        live.view.feedback_url = next((url for o in observers or []
+                                       if (url := getattr(o, "url", None))), None)
         with live.running():
             code = run_session(app, observers=[live, *(observers or [])],
                                operator=live.operator)
     events = read_journal(prep.folder.journal).events
     if events:
-        console.print(day_summary(events, app.protocol.name, app.participant.id, app.day,
-                                  prep.folder.root).table())
+        console.print(day_summary(events, app.protocol.name, app.participant.id,
+                                  prep.plan.day, prep.folder.root).table())
     return code

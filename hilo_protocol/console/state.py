@@ -291,7 +291,8 @@ class SessionView:
                 else:
                     groups.append((key, [step]))
             current = self.current()
-            rows, seen_current = [], False
+            rows: list[TimelineRow] = []
+            seen_current = False
             for label, steps in groups:
                 done = sum(self.progress.is_done(s.id) for s in steps)
                 if done == len(steps):

@@ -113,19 +113,20 @@ def _bars(view: SessionView) -> Progress:
     """Step, day and study as progress bars with the time left (rich Progress, not started)."""
     bars = Progress(TextColumn("{task.description:<5}"), BarColumn(bar_width=None),
                     TextColumn("{task.fields[left]}"), expand=True, auto_refresh=False)
+    # rich's add_task takes a float ``completed`` (its annotation says int): the ignores
     timing = view.step_time()
     if timing is not None:
         elapsed, planned = timing
-        bars.add_task("step", total=planned or 1, completed=elapsed,
+        bars.add_task("step", total=planned or 1, completed=elapsed,  # type: ignore[arg-type]
                       left=f"{hms(planned - elapsed)} left of {hms(planned)}")
     else:
         bars.add_task("step", total=1, completed=0, left="not started")
     day_total = view.plan.duration_s or 1.0
     day_left = view.day_left_s()
-    bars.add_task("day", total=day_total, completed=day_total - day_left,
+    bars.add_task("day", total=day_total, completed=day_total - day_left,  # type: ignore[arg-type]
                   left=f"{hms(day_left)} left of {hms(day_total)}")
     study_left, study_total = view.study_left_s(), view.study_s or 1.0
-    bars.add_task("study", total=study_total, completed=study_total - study_left,
+    bars.add_task("study", total=study_total, completed=study_total - study_left,  # type: ignore[arg-type]
                   left=f"{hms(study_left)} left of {hms(study_total)}")
     return bars
 

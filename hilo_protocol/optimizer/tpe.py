@@ -89,7 +89,7 @@ from hilo_protocol.optimizer.base import (
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
     import optuna
-    from optuna.distributions import FloatDistribution
+    from optuna.distributions import BaseDistribution, FloatDistribution
     from optuna.exceptions import ExperimentalWarning
 
 __all__ = ["OPTUNA_VERSION", "TPEOptimizer"]
@@ -150,7 +150,7 @@ class TPEOptimizer(Optimizer):
     def _names(self) -> list[str]:
         return [f"x{j}" for j in range(self._settings.dimension)]
 
-    def _distributions(self) -> dict[str, FloatDistribution]:
+    def _distributions(self) -> dict[str, BaseDistribution]:
         s = self._settings
         return {name: FloatDistribution(lo, hi)
                 for name, lo, hi in zip(self._names(), s.lower, s.upper, strict=True)}

@@ -16,7 +16,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 from hilo_protocol.config.schema import AppConfig
-from hilo_protocol.engine.engine import Observer
+from hilo_protocol.engine.observers import Observer
 from hilo_protocol.web.server import FeedbackServer
 from hilo_protocol.web.state import FeedbackState, score_percent
 

@@ -245,8 +245,8 @@ class FeedbackServer:
                 time.sleep(0.05)  # the frame taken last is being written
         self._httpd.shutdown()
         with self._lock:
-            clients = dict(self._clients)
-        for client, conn in clients.items():
+            connections = dict(self._clients)
+        for client, conn in connections.items():
             client.close()
             with contextlib.suppress(OSError):
                 conn.shutdown(socket.SHUT_RDWR)  # unblocks a write to a stalled browser

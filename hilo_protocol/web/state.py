@@ -142,6 +142,7 @@ class FeedbackState:
         self._discard_s = 0.0
         #: A line logged when the session starts (the page's address, for the operator).
         self.announce: str | None = None
+        self.url: str | None = None  # the page's address, once its server is up
 
     # -- observer (engine thread): append and return -----------------------------------
     def on_event(self, event: Event) -> None:
