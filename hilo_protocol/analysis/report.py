@@ -23,7 +23,7 @@ def fmt(x: object, digits: int = 3) -> str:
     if isinstance(x, (int, np.integer)):
         return str(int(x))
     if isinstance(x, (float, np.floating)):
-        return f"{float(x):.{digits}g}" if abs(x) < 1e4 else f"{float(x):.0f}"
+        return f"{float(x):.{digits}g}" if abs(float(x)) < 1e4 else f"{float(x):.0f}"
     return str(x)
 
 

@@ -122,6 +122,7 @@ def generations_table(study: Study) -> pd.DataFrame:
         for k, (m, c) in enumerate(zip(means, covs, strict=True)):
             g = p.generations[k] if k < len(p.generations) else None
             costs = g.costs if g is not None else np.array([])
+            scored = bool(costs.size) and g is not None and g.told
             rows.append({
                 "participant": p.id, "distribution": f"G{k + 1}",
                 "generation_sampled": g.number if g is not None else None,
@@ -129,7 +130,7 @@ def generations_table(study: Study) -> pd.DataFrame:
                 "mean_k_hip": m[0], "mean_k_knee": m[1],
                 "cov_hip_hip": c[0, 0], "cov_hip_knee": c[0, 1], "cov_knee_knee": c[1, 1],
                 "sigma_after": g.sigma_after if g is not None else None,
-                "cost_min": float(np.nanmin(costs)) if costs.size and g.told else np.nan,
-                "cost_median": float(np.nanmedian(costs)) if costs.size and g.told else np.nan,
+                "cost_min": float(np.nanmin(costs)) if scored else np.nan,
+                "cost_median": float(np.nanmedian(costs)) if scored else np.nan,
             })
     return pd.DataFrame(rows)

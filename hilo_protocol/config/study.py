@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
@@ -104,7 +104,7 @@ def searched_folders(group: str, folders: list[Path]) -> str:
 
 def _default_choice(group: str) -> str | None:
     """The option the primary config (conf/config.yaml) chooses for ``group``."""
-    node = OmegaConf.load(conf_dir() / "config.yaml")
+    node = cast(DictConfig, OmegaConf.load(conf_dir() / "config.yaml"))  # a mapping
     for entry in node.get("defaults", []):
         if isinstance(entry, DictConfig) and group in entry:
             return str(entry[group])
@@ -132,7 +132,7 @@ def _value_text(value: Any) -> str:
     if isinstance(value, list | tuple | ListConfig):
         return "[" + ",".join(_value_text(v) for v in value) + "]"
     if isinstance(value, dict | DictConfig):
-        return "{" + ",".join(f"{k}:{_value_text(v)}" for k, v in value.items()) + "}"
+        return "{" + ",".join(f"{k!s}:{_value_text(v)}" for k, v in value.items()) + "}"
     text = str(value).replace("\\", "\\\\").replace("'", "\\'")
     return f"'{text}'"
 
@@ -162,7 +162,7 @@ def _defaults_entries(file: Path, node: DictConfig) -> list[tuple[str, str]]:
                             f"'{group.lstrip('/')}: {option}' (a study's defaults name "
                             "the top-level groups)")
         if group not in STUDY_GROUPS:
-            raise UserError(f"{file}: defaults entry '{key}: {option}' would be ignored: a "
+            raise UserError(f"{file}: defaults entry '{key!s}: {option}' would be ignored: a "
                             f"study chooses {', '.join(STUDY_GROUPS)}")
         out.append((group, str(option)))
     return out
@@ -179,7 +179,7 @@ def _overrides_entries(file: Path, node: DictConfig) -> list[tuple[str, Any]]:
     for key, value in entries.items_ex(resolve=False):
         group = str(key).split(".", 1)[0]
         if group not in STUDY_GROUPS or "." not in str(key):
-            raise UserError(f"{file}: overrides key '{key}' would be ignored: a study sets "
+            raise UserError(f"{file}: overrides key '{key!s}' would be ignored: a study sets "
                             f"keys of {', '.join(STUDY_GROUPS)} (e.g. cost.w_tracking); "
                             "the timeline's own keys go in the file itself")
         plain = OmegaConf.to_container(value) if isinstance(value, DictConfig | ListConfig) \

@@ -15,7 +15,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -134,9 +134,10 @@ class SessionView:
         self.events: list[Event] = list(history or [])
         self.progress: Progress = progress_from_events(self.events)
         protocol = app.protocol
+        day = cast(int, app.day)  # a number: day=all is expanded into days before a session
         days = {d: compile_day(protocol, app.participant.id, d, app.optimizer.popsize)
-                .duration_s for d in range(1, protocol.days + 1) if d != app.day}
-        self.later_days_s = sum(s for d, s in days.items() if d > app.day)
+                .duration_s for d in range(1, protocol.days + 1) if d != day}
+        self.later_days_s = sum(s for d, s in days.items() if d > day)
         self.study_s = sum(days.values()) + plan.duration_s
         self.generations = (protocol.days * protocol.optimisation.bouts_per_day
                             if Phase.optimisation in protocol.sequence else 0)
@@ -369,7 +370,7 @@ class SessionView:
         if generation is None:
             view.next_generation = first_today
         record = progress.generations.get(generation) if generation is not None else None
-        if record is not None:
+        if record is not None and generation is not None:
             costs = progress.generation_costs(generation)
             for c in record.candidates:
                 index = int(c["index"])

@@ -62,7 +62,7 @@ def index_row(participant: Participant, run: Run, attempt: Attempt, trial: Trial
               files: list[Path], missing: str | None, out: Path) -> list[object]:
     """The ``index.csv`` row of one attempt."""
     s = attempt.started
-    k = [None, None]
+    k: list[float | None] = [None, None]
     if trial.stiffness is not None:
         k = [float(v) for v in trial.stiffness[trained_leg(run.config)]]
     cost = (trial.cost or {}).get("total")

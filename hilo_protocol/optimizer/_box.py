@@ -39,7 +39,7 @@ def check_seed(seed: Any) -> int:
     return value
 
 
-def check_costs(costs: Sequence[float], expected: int) -> np.ndarray:
+def check_costs(costs: Sequence[float] | np.ndarray, expected: int) -> np.ndarray:
     """``costs`` as a float array of length ``expected``, all finite; ValueError otherwise."""
     try:
         values = list(costs)

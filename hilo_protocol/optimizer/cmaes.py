@@ -113,7 +113,7 @@ class CMAESOptimizer(Optimizer):
             self._pending_x = xs
         return list(self._pending)
 
-    def tell(self, costs: Sequence[float]) -> None:
+    def tell(self, costs: Sequence[float] | np.ndarray) -> None:
         """Complete the pending generation; ValueError if none is pending or costs are bad."""
         if self._pending is None or self._pending_x is None:
             raise ValueError(f"no pending generation to tell (generation {self._generation} "

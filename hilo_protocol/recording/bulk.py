@@ -29,7 +29,7 @@ except ImportError:  # pragma: no cover - mcap's lz4 is optional there too
 try:
     import zstandard as _zstd
 except ImportError:  # pragma: no cover
-    _zstd = None
+    _zstd = None  # type: ignore[assignment]  # optional, as in mcap: checked before each use
 
 _MESSAGE, _MESSAGE_INDEX, _CHUNK = Opcode.MESSAGE, Opcode.MESSAGE_INDEX, Opcode.CHUNK
 #: Message record up to its data: opcode, length, channel, sequence, log and publish time.
@@ -59,6 +59,10 @@ def _offsets(n: int, itemsize: int) -> np.ndarray:
 
 class BulkWriter(Writer):
     """The mcap library's writer, plus :meth:`add_messages` for fixed-size messages."""
+
+    # the library's private data CRC, kept by :meth:`_bulk_data` (Writer.__init__ sets both)
+    _Writer__enable_data_crcs: bool
+    _Writer__data_section_crc: int
 
     def __init__(self, output: Any, *, compression: CompressionType, **options: Any) -> None:
         super().__init__(output, compression=compression, **options)
@@ -127,13 +131,12 @@ class BulkWriter(Writer):
 
     def _bulk_data(self, data: bytes) -> None:
         """Append ``data`` to the data section (keeping the library's data CRC)."""
-        if self._Writer__enable_data_crcs:  # type: ignore[attr-defined]
-            self._Writer__data_section_crc = zlib.crc32(  # type: ignore[attr-defined]
-                data, self._Writer__data_section_crc)  # type: ignore[attr-defined]
+        if self._Writer__enable_data_crcs:
+            self._Writer__data_section_crc = zlib.crc32(data, self._Writer__data_section_crc)
         self._bulk_stream.write(data)
         self._bulk_stream.flush()
 
-    def _compress(self, data: bytes) -> tuple[str, bytes]:
+    def _compress(self, data: bytes | memoryview) -> tuple[str, bytes | memoryview]:
         if self._bulk_compression == CompressionType.LZ4 and _lz4 is not None:
             return "lz4", _lz4.compress(data)
         if self._bulk_compression == CompressionType.ZSTD and _zstd is not None:

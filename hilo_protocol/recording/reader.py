@@ -116,6 +116,7 @@ class Recording:
              ) -> Iterator[tuple[Schema, Channel, Message]]:
         if self._summary is None:
             for schema, channel, message in self._linear(topics, True, start_ns, end_ns):
+                assert message is not None  # with_messages=True: every record is a message
                 if start_ns is not None and message.log_time < start_ns:
                     continue
                 if end_ns is not None and message.log_time > end_ns:
@@ -125,11 +126,11 @@ class Recording:
         with open(self.path, "rb") as fh:
             reader = SeekingReader(fh)
             reader._summary = self._summary  # already read and checked
-            for schema, channel, message in reader.iter_messages(
+            for found, channel, message in reader.iter_messages(
                     topics=topics, starting_at=start_ns,
                     ending_at=end_ns, log_time_order=True):
-                assert schema is not None
-                yield schema, channel, message
+                assert found is not None
+                yield found, channel, message
 
     def _linear(self, topics: set[str] | None, with_messages: bool = True,
                 start_ns: int | None = None, end_ns: int | None = None

@@ -165,7 +165,7 @@ class Recorder:
         self._sync()
 
     def _register(self) -> dict[Topic, int]:
-        channels = {}
+        channels: dict[Topic, int] = {}
         for topic in RECORDED_TOPICS:
             if topic == Topic.JOINT_SAMPLES:
                 sid = self._writer.register_schema(joint_sample.SCHEMA_NAME, "ros2msg",

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -93,11 +94,12 @@ def participant_truth(app: AppConfig, points: list[tuple[float, float]]) -> Trut
     """
     context = truth_context(app)
     weights = build_cost_weights(app)
-    kwargs = {"untrained_stiffness": app.participant.untrained_stiffness, "weights": weights,
-              "n_trials": TRUTH_TRIALS, "discard_s": app.protocol.optimisation.discard_s,
-              "duration_s": app.protocol.optimisation.trial_s}
+    kwargs: dict[str, Any] = {
+        "untrained_stiffness": app.participant.untrained_stiffness, "weights": weights,
+        "n_trials": TRUTH_TRIALS, "discard_s": app.protocol.optimisation.discard_s,
+        "duration_s": app.protocol.optimisation.trial_s}
     seed = int(app.participant.seed)
     optimum, optimum_cost = true_optimum(seed, context, **kwargs)
-    costs = {_key(p): expected_cost(seed, _key(p), context, **kwargs)  # type: ignore[arg-type]
+    costs = {_key(p): expected_cost(seed, _key(p), context, **kwargs)
              for p in dict.fromkeys(_key(p) for p in points)}
     return TruthTable(seed, optimum, optimum_cost, costs)

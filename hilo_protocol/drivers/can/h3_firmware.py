@@ -36,7 +36,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import Any
+from typing import Any, cast
 
 import can
 import numpy as np
@@ -96,7 +96,9 @@ class TechnaidH3Firmware(SimulatedFirmware):
             self.stats["dropped_received"] += 1
             return
         self.frames_seen[name] += 1
-        f = self.messages[name].decode(bytes(msg.data), decode_choices=False, scaling=True)
+        # without choices and with scaling, every signal decodes to a number
+        f = cast(dict[str, float], self.messages[name].decode(
+            bytes(msg.data), decode_choices=False, scaling=True))
         self.last_host_heartbeat = now  # the H3 has no host heartbeat: any host frame is
         self.last_host_heartbeat_tick = self.tick_count  # the host being alive
         if name == "CommunicationMode":

@@ -12,11 +12,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import can
 import cantools
 import numpy as np
+from cantools.database.can import Database
 
 from hilo_protocol.drivers.can.options import JOINT_NAMES, CanOptions
 from hilo_protocol.drivers.can.packed import PackedLayout
@@ -148,7 +149,9 @@ class Layout:
         except Exception as exc:  # cantools raises many types for a malformed file
             raise UserError(f"device.options.database: {self.path} is not a readable "
                             f"message database ({' '.join(str(exc).split())})") from None
-        self.db = db
+        # a message database (DBC, KCD, SYM, ARXML): load_file returns a diagnostics one
+        # only for a .cdd file, which has no messages
+        self.db = cast(Database, db)
         self.codecs: dict[str, Codec | None] = {}
         #: A packed layout (several joints per frame, docs/can.md §11), or None.
         self.packed: PackedLayout | None = None
@@ -159,7 +162,7 @@ class Layout:
                 self.codecs[role] = None
                 continue
             try:
-                message = db.get_message_by_name(spec.name)
+                message = self.db.get_message_by_name(spec.name)
             except KeyError:
                 raise UserError(f"device.options.messages.{role}.name: {self.path.name} has "
                                 f"no message {spec.name!r}") from None

@@ -185,8 +185,8 @@ class PackedLayout:
                 continue
             self._heard.add(id(codec))
             for k, v in values.items():
-                joint, _, fld = k.partition(".")
-                self._fields.setdefault(JOINT_NAMES.index(joint), {})[fld] = v
+                joint_name, _, fld = k.partition(".")
+                self._fields.setdefault(JOINT_NAMES.index(joint_name), {})[fld] = v
         complete = (msg.arbitration_id == self.cycle_end_id if self.cycle_end_id is not None
                     else len(self._heard) == len(self.states))
         if not complete or not self._fields:
