@@ -12,7 +12,7 @@ from hilo_protocol.drivers.can import CanExoskeleton
 from hilo_protocol.drivers.can.isolated import IsolatedCan
 from hilo_protocol.drivers.sim import SimulatedExoskeleton
 from tests.can_helpers import BusMonitor, can_context, command, fake_context
-from tests.driver_conformance import CommandMonitor, DriverConformance, WireCommand
+from hilo_protocol.testing.driver import CommandMonitor, DriverConformance, WireCommand
 from tests.fakes import FakeExoskeleton
 
 

@@ -40,7 +40,7 @@ from tests.can_helpers import CONTROLLER, PATH, command, merge
 from tests.can_helpers import limits as generic_limits
 from tests.can_helpers import profile as generic_profile
 from tests.conftest import CLI
-from tests.driver_conformance import CommandMonitor, DriverConformance, WireCommand
+from hilo_protocol.testing.driver import CommandMonitor, DriverConformance, WireCommand
 
 #: The H3's published frame ids (h3_definition.h's CommandCANFrame / StatusCANFrame).
 TO_H3 = {"JointControl": 70, "ControlType": 71, "PositionSetpoint": 72, "TorqueSetpoint": 73,

@@ -1,17 +1,23 @@
-"""The driver conformance suite: written once, run against every driver.
+"""The driver conformance suite: written once, run against every driver (pytest needed).
 
 After python-can's back-to-back suite: each driver gets a subclass that says how to make
-it (:meth:`DriverConformance.make_driver`); ``tests/test_conformance.py`` runs it for the
-fake, the simulator and the CAN driver (lock-step and real time on the virtual bus, and
-— marked ``hardware`` — on a real bus). A lab adding its own driver does the same::
+it (:meth:`DriverConformance.make_driver`); the repository's ``tests/test_conformance.py``
+runs it for the fake, the simulator and the CAN driver (lock-step and real time on the
+virtual bus, and — marked ``hardware`` — on a real bus). A lab checking its own driver or
+its own device does the same in a test file of its own, on an installed package::
 
-    from tests.driver_conformance import DriverConformance
+    # test_our_exo.py — run with: pytest test_our_exo.py
+    from hilo_protocol.drivers import create_driver
+    from hilo_protocol.drivers.base import DeviceDriver
+    from hilo_protocol.testing.driver import DriverConformance, profile_context
 
-    class TestMyExo(DriverConformance):
+    class TestOurExo(DriverConformance):
         streaming = True  # it commands torque sample by sample through limit_torque
 
         def make_driver(self) -> DeviceDriver:
-            return MyExo(my_context())
+            return create_driver("can", profile_context(
+                "exo_h3", realtime=True, interface="socketcan", channel="can0",
+                simulated_firmware={"enabled": False}))
 
 What it checks: a trial's samples (count, shapes, time, finite, within the limits),
 stiffness clamping, a non-finite stiffness as a fault never sent, the fault latch and the
@@ -25,24 +31,91 @@ the next stall like the first); and — for drivers whose wire the subclass can 
 (:meth:`DriverConformance.command_monitor`, decoded independently of the driver) — after
 a fault every joint gets a zero-torque command, nothing but safe-state commands reach the
 device until the re-arm, and live commands come back after it.
+
+This module imports pytest (its fixture and skips): install it with
+``pip install "hilo-protocol[conformance]"`` (or any pytest ≥ 8).
 """
 
 from __future__ import annotations
 
+import copy
 import json
+import math
 import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Protocol
+from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 import pytest
 
-from hilo_protocol.drivers.base import DeviceDriver, SampleBlock, TrialCommand
+from hilo_protocol.drivers.base import (
+    DeviceContext,
+    DeviceDriver,
+    DeviceLimits,
+    SampleBlock,
+    TrialCommand,
+)
 from hilo_protocol.drivers.safety import Fault, FaultKind
 from hilo_protocol.errors import TrialRejected
-from tests.can_helpers import command
+
+__all__ = ["CommandMonitor", "DriverConformance", "WireCommand", "command", "profile_context"]
+
+
+def command(duration_s: float = 1.0, k: float = 200.0, assisted: bool = True, seed: int = 7,
+            step_id: str = "d1/test") -> TrialCommand:
+    """A trial command with stiffness ``k`` on the trained (left) leg, 50 on the other."""
+    stiffness = np.array([[k, k], [50.0, 50.0]])
+    return TrialCommand(step_id, duration_s, stiffness, assisted, seed)
+
+
+def profile_context(profile: str | Path = "exo_h3", *, realtime: bool = False,
+                    rate_hz: float | None = None, seed: int = 1,
+                    limits: dict[str, Any] | None = None, **options: Any) -> DeviceContext:
+    """A driver context from a device profile, as the suite's drivers get it.
+
+    ``profile``: a shipped profile's name (``exo_h3``, ``technaid_h3``, ``sim``) or a
+    profile file of the lab's own; ``limits``: config keys overriding the profile's
+    (``{"max_torque_nm": 5.0}`` for a first run on the device); ``options``: the
+    profile's options overridden key by key (nested mappings merged), e.g.
+    ``interface="socketcan", channel="can0", simulated_firmware={"enabled": False}``.
+    The participant is ``S1`` (seed ``seed``), trained leg left, the normative path and
+    the default controller; device time in lock-step, the wall clock if ``realtime``.
+    """
+    from omegaconf import OmegaConf
+
+    from hilo_protocol.clock import SimulatedClock, WallClock
+    from hilo_protocol.config.schema import DeviceLimitsConfig
+    from hilo_protocol.controller import ControllerSettings
+    from hilo_protocol.reference_path import NORMATIVE_FOURIER, path_from_fourier
+    from hilo_protocol.resources import devices_dir
+
+    path = Path(profile)
+    if path.suffix not in (".yaml", ".yml"):
+        path = devices_dir() / f"{profile}.yaml"
+    cfg: dict[str, Any] = OmegaConf.to_container(OmegaConf.load(path),  # type: ignore[assignment]
+                                                 resolve=True)
+    device_limits = DeviceLimits.from_config(DeviceLimitsConfig(**{**cfg.get("limits", {}),
+                                                                   **(limits or {})}))
+    return DeviceContext(
+        participant_id="S1", participant_seed=seed, trained_leg="left",
+        reference_path=path_from_fourier(NORMATIVE_FOURIER, 1000),
+        controller=ControllerSettings(math.radians(1.0), 10.0, 40.0), limits=device_limits,
+        rate_hz=float(rate_hz if rate_hz is not None else cfg.get("rate_hz", 100.0)),
+        clock=WallClock() if realtime else SimulatedClock(), realtime=realtime,
+        options=_merge(cfg.get("options") or {}, options))
+
+
+def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 @dataclass(frozen=True)
