@@ -11,8 +11,8 @@ from hilo_protocol.drivers.base import DeviceDriver
 from hilo_protocol.drivers.can import CanExoskeleton
 from hilo_protocol.drivers.can.isolated import IsolatedCan
 from hilo_protocol.drivers.sim import SimulatedExoskeleton
-from tests.can_helpers import BusMonitor, can_context, command, fake_context
 from hilo_protocol.testing.driver import CommandMonitor, DriverConformance, WireCommand
+from tests.can_helpers import BusMonitor, can_context, command, fake_context
 from tests.fakes import FakeExoskeleton
 
 

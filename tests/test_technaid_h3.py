@@ -36,11 +36,11 @@ from hilo_protocol.errors import UserError
 from hilo_protocol.resources import devices_dir
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import read_journal
+from hilo_protocol.testing.driver import CommandMonitor, DriverConformance, WireCommand
 from tests.can_helpers import CONTROLLER, PATH, command, merge
 from tests.can_helpers import limits as generic_limits
 from tests.can_helpers import profile as generic_profile
 from tests.conftest import CLI
-from hilo_protocol.testing.driver import CommandMonitor, DriverConformance, WireCommand
 
 #: The H3's published frame ids (h3_definition.h's CommandCANFrame / StatusCANFrame).
 TO_H3 = {"JointControl": 70, "ControlType": 71, "PositionSetpoint": 72, "TorqueSetpoint": 73,

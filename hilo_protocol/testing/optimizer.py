@@ -341,5 +341,5 @@ class OptimizerContract:
                    "payload": head + b"\nnot a snapshot's payload",
                    "header": b"HILO-OPTIMIZER x " + payload,
                    "empty": b""}[damage]
-        with pytest.raises(ValueError, match="damaged|not an optimiser snapshot"):
+        with pytest.raises(ValueError, match=r"damaged|not an optimiser snapshot"):
             self.load(damaged)
