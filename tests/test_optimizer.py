@@ -1,8 +1,12 @@
-"""The optimiser seam and its CMA-ES: determinism, snapshots, learning rates, bounds."""
+"""The optimiser seam and its CMA-ES: snapshots anywhere, learning rates, bounds.
+
+The seam's contract (ask/tell order, bad costs, seeds, the global random states,
+snapshots in a fresh process, damaged ones) is the packaged suite's,
+hilo_protocol.testing.optimizer, run on every optimiser by tests/test_optimizer_contract.py.
+"""
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import subprocess
@@ -22,6 +26,7 @@ from hilo_protocol.optimizer import (
     make_optimizer,
 )
 from hilo_protocol.optimizer.cmaes import CMAESOptimizer
+from hilo_protocol.testing.optimizer import random_costs, run, trajectory
 
 OPTIMUM = np.array([120.0, 300.0])
 REPO = Path(__file__).resolve().parents[1]
@@ -31,65 +36,7 @@ def quadratic(c: Candidate) -> float:
     return float(np.sum((np.array(c.applied) - OPTIMUM) ** 2))
 
 
-def run(opt: Optimizer, costs: list[list[float]]) -> list[list[Candidate]]:
-    """Ask/tell one generation per cost list; return the populations asked."""
-    populations = []
-    for gen_costs in costs:
-        populations.append(opt.ask())
-        opt.tell(gen_costs)
-    return populations
-
-
-def random_costs(seed: int, generations: int = 10, popsize: int = 7) -> list[list[float]]:
-    rng = np.random.default_rng(seed)
-    return [list(map(float, rng.normal(size=popsize) * 10.0)) for _ in range(generations)]
-
-
-# -- determinism -----------------------------------------------------------------------
-@pytest.mark.parametrize("preset", ["paper", "pycma"])
-def test_same_seed_same_candidates_whatever_numpy_global_state(preset: str) -> None:
-    s = OptimizerSettings(preset=preset)
-    costs = random_costs(1)
-    a, b = make_optimizer(s, 42), make_optimizer(s, 42)
-    pops_a, pops_b = [], []
-    for gen_costs in costs:
-        np.random.seed(len(pops_a))  # disturb numpy's global state between every call
-        pops_a.append(a.ask())
-        np.random.rand(3)
-        a.tell(gen_costs)
-        np.random.seed(12345)
-        pops_b.append(b.ask())
-        b.tell(gen_costs)
-    assert pops_a == pops_b
-    assert np.array_equal(a.mean, b.mean) and a.sigma == b.sigma
-    assert np.array_equal(a.covariance, b.covariance)
-    assert run(make_optimizer(s, 43), costs[:1])[0] != pops_a[0]
-
-
-@pytest.mark.parametrize(("preset", "popsize"), [("paper", 7), ("pycma", 7), ("pycma", 4)])
-def test_ask_and_tell_never_touch_numpys_global_random_state(preset: str, popsize: int) -> None:
-    np.random.seed(7)
-    before = np.random.get_state()
-    opt = make_optimizer(OptimizerSettings(preset=preset, popsize=popsize), 3)
-    run(opt, random_costs(2, generations=5, popsize=popsize))
-    opt.save()
-    Optimizer.load(opt.save()).ask()
-    after = np.random.get_state()
-    assert np.array_equal(before[1], after[1]) and before[2:] == after[2:]
-
-
 # -- snapshots -------------------------------------------------------------------------
-def _trajectory(opt: Optimizer, costs: list[list[float]], start: int) -> list[object]:
-    """Everything observable from generation ``start`` on, then one more ask."""
-    out: list[object] = []
-    for gen_costs in costs[start:]:
-        out.append(opt.ask())
-        opt.tell(gen_costs)
-        out.append((opt.generation, tuple(opt.mean), opt.sigma, opt.covariance.tobytes()))
-    out.append(opt.ask())
-    return out
-
-
 @settings(max_examples=40, deadline=None)
 @given(
     preset=st.sampled_from(["paper", "pycma"]),
@@ -104,7 +51,7 @@ def test_save_and_load_anywhere_continues_bit_identically(
     s = OptimizerSettings(preset=preset)
     reference = make_optimizer(s, seed)
     run(reference, costs[:stop])
-    expected = _trajectory(reference, costs, stop)
+    expected = trajectory(reference, costs, stop)
 
     opt = make_optimizer(s, seed)
     if point == "after_tell" and stop > 0:
@@ -119,49 +66,7 @@ def test_save_and_load_anywhere_continues_bit_identically(
     assert isinstance(restored, CMAESOptimizer)
     assert (restored.generation, restored.pending) == (stop, point == "after_ask")
     assert restored.learning_rates() == opt.learning_rates()
-    assert _trajectory(restored, costs, stop) == expected
-
-
-_CHILD = """
-import json, sys
-import numpy as np
-from hilo_protocol.optimizer import Optimizer
-out = []
-for path, costs in json.loads(sys.argv[1]):
-    opt = Optimizer.load(open(path, "rb").read())
-    pops = []
-    for c in costs:
-        pops.append([cand.sampled for cand in opt.ask()])
-        opt.tell(c)
-    out.append([pops, list(opt.mean), opt.sigma])
-print(json.dumps(out))
-"""
-
-
-def test_restore_in_another_process_with_another_hash_seed(tmp_path: Path) -> None:
-    """pycma keys its archives by bytes hashes, which differ between processes."""
-    jobs, expected = [], []
-    cases = [(OptimizerSettings(), seed, stop) for seed in (1, 2) for stop in (0, 3)]
-    cases += [(OptimizerSettings(preset="pycma", popsize=4), seed, stop)  # mirrored samples
-              for seed in (1, 2, 3) for stop in range(1, 7)]
-    for k, (s, seed, stop) in enumerate(cases):
-        costs = random_costs(seed, generations=10, popsize=s.popsize)
-        opt = make_optimizer(s, seed)
-        run(opt, costs[:stop])
-        opt.ask()  # save with a pending population
-        path = tmp_path / f"{k}.bin"
-        path.write_bytes(opt.save())
-        pops = []
-        for c in costs[stop:]:
-            pops.append([list(cand.sampled) for cand in opt.ask()])
-            opt.tell(c)
-        expected.append([pops, list(opt.mean), opt.sigma])
-        jobs.append([str(path), costs[stop:]])
-    env = {**os.environ, "PYTHONHASHSEED": "12345",
-           "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
-    result = subprocess.run([sys.executable, "-W", "error", "-c", _CHILD, json.dumps(jobs)],
-                            env=env, capture_output=True, text=True, check=True, timeout=60)
-    assert json.loads(result.stdout) == json.loads(json.dumps(expected))
+    assert trajectory(restored, costs, stop) == expected
 
 
 def test_importing_the_package_does_not_import_pycma() -> None:
@@ -179,12 +84,6 @@ def test_importing_the_package_does_not_import_pycma() -> None:
 def test_load_rejects_what_is_not_a_snapshot(data: bytes) -> None:
     with pytest.raises(ValueError):
         Optimizer.load(data)
-
-
-def test_truncated_snapshot_is_rejected() -> None:
-    data = make_optimizer(OptimizerSettings(), 1).save()
-    with pytest.raises(ValueError, match="damaged"):
-        Optimizer.load(data[: len(data) // 2])
 
 
 # -- learning rates --------------------------------------------------------------------
@@ -234,7 +133,7 @@ def test_paper_preset_has_the_papers_learning_rates_in_pycma() -> None:
     assert es.adapt_sigma.damps * es.opts["CSA_dampfac"] == pytest.approx(
         PAPER_TABLE["damps"], abs=1e-4)
     assert es.sp.lam_mirr == 0
-    run(opt, random_costs(3, generations=3))  # pycma finalises weights on the first tell
+    run(opt, random_costs(3, 3, 7))  # pycma finalises weights on the first tell
     assert opt.learning_rates() == lr and min(es.sp.weights) == 0.0
 
 
@@ -358,47 +257,6 @@ def test_initial_state_is_the_settings() -> None:
     assert np.array_equal(opt.mean, [200.0, 200.0]) and opt.sigma == 150.0
     # pycma's C0 is I up to a 1e-4 spread that keeps its eigenvalues distinct
     assert np.allclose(opt.covariance, 150.0**2 * np.eye(2), rtol=1e-4, atol=0)
-
-
-def test_ask_is_idempotent_until_tell() -> None:
-    opt = make_optimizer(OptimizerSettings(), 0)
-    first = opt.ask()
-    assert opt.pending and opt.ask() == first and len(first) == 7
-    opt.tell([quadratic(c) for c in first])
-    assert not opt.pending and opt.generation == 1
-    second = opt.ask()
-    assert second != first and all(c.generation == 2 for c in second)
-
-
-@pytest.mark.parametrize("costs", [
-    [1.0] * 6, [1.0] * 8, [], [1.0] * 6 + [math.nan], [1.0] * 6 + [math.inf],
-    [1.0] * 6 + [-math.inf], [1.0] * 6 + ["1.0"], [1.0] * 6 + [None], [1.0] * 6 + [True],
-    None,
-])
-def test_tell_rejects_bad_costs_and_keeps_the_population(costs: object) -> None:
-    opt = make_optimizer(OptimizerSettings(), 0)
-    population = opt.ask()
-    with pytest.raises(ValueError):
-        opt.tell(costs)  # type: ignore[arg-type]
-    assert opt.pending and opt.generation == 0 and opt.ask() == population
-
-
-def test_tell_before_ask_and_double_tell_are_rejected() -> None:
-    opt = make_optimizer(OptimizerSettings(), 0)
-    with pytest.raises(ValueError, match="ask"):
-        opt.tell([1.0] * 7)
-    opt.ask()
-    opt.tell([float(i) for i in range(7)])
-    with pytest.raises(ValueError, match="ask"):
-        opt.tell([float(i) for i in range(7)])
-    assert opt.generation == 1
-
-
-def test_numpy_costs_are_accepted() -> None:
-    opt = make_optimizer(OptimizerSettings(), 0)
-    opt.ask()
-    opt.tell(np.arange(7, dtype=np.float32))
-    assert opt.generation == 1
 
 
 def test_mean_approaches_the_optimum_of_a_quadratic_within_ten_generations() -> None:

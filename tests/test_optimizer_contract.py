@@ -20,9 +20,11 @@ class TestCMAESPycma(OptimizerContract):
 
 
 class TestCMAESPycmaMirrored(OptimizerContract):
-    """A population of 4: pycma mirrors samples (and keys them by hashes)."""
+    """A population of 4: pycma mirrors samples (and keys them by hashes), restored in a
+    fresh process after every number of generations."""
 
     settings = OptimizerSettings(name="cmaes", preset="pycma", popsize=4)
+    process_cases = tuple((seed, stop) for seed in (1, 2, 3) for stop in range(7))
 
 
 class TestCMAESNoise(OptimizerContract):

@@ -1,17 +1,17 @@
-"""The peer optimisers ``cmaes_noise`` and ``tpe``: the seam's contract, their own rules, the CLI.
+"""The peer optimisers ``cmaes_noise`` and ``tpe``: their own rules, the CLI.
 
-Every contract test runs for each peer (``PEERS``); then the noise handler's mapping onto a
-bout, TPE's recommendation and spread, and one study per peer through the real CLI, once
-uninterrupted and once killed mid-day and resumed (identical ``trials.csv``).
+The seam's contract runs for each peer in tests/test_optimizer_contract.py (the packaged
+suite, hilo_protocol.testing.optimizer); here the bounds under many settings, the noise
+handler's mapping onto a bout, TPE's recommendation and spread, and one study per peer
+through the real CLI, once uninterrupted and once killed mid-day and resumed (identical
+``trials.csv``).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -25,6 +25,7 @@ from hypothesis import strategies as st
 
 from hilo_protocol.optimizer import Candidate, Optimizer, OptimizerSettings, make_optimizer
 from hilo_protocol.storage.journal import read_journal
+from hilo_protocol.testing.optimizer import random_costs, run
 from tests.conftest import CLI
 from tests.killing import check_study
 
@@ -44,7 +45,6 @@ VARIANTS = {
                                               reevaluations=3),
     "tpe-startup3": OptimizerSettings(name="tpe", startup_trials=3),
 }
-peer = pytest.mark.parametrize("key", sorted(PEERS))
 variant = pytest.mark.parametrize("key", sorted(VARIANTS))
 
 
@@ -55,120 +55,29 @@ def noisy_quadratic(rng: np.random.Generator) -> Callable[[Candidate], float]:
     return cost
 
 
-def random_costs(seed: int, generations: int, popsize: int) -> list[list[float]]:
-    rng = np.random.default_rng(seed)
-    return [list(map(float, rng.normal(size=popsize) * 10.0)) for _ in range(generations)]
-
-
-def run(opt: Optimizer, costs: list[list[float]]) -> list[list[Candidate]]:
-    populations = []
-    for gen_costs in costs:
-        populations.append(opt.ask())
-        opt.tell(gen_costs)
-    return populations
-
-
-def state(opt: Optimizer) -> tuple[object, ...]:
-    return (opt.generation, opt.pending, opt.mean.tobytes(), opt.sigma,
-            opt.covariance.tobytes())
-
-
-def trajectory(opt: Optimizer, costs: list[list[float]], start: int) -> list[object]:
-    """Everything observable from generation ``start`` on, then one more ask."""
-    out: list[object] = []
-    for gen_costs in costs[start:]:
-        out.append(opt.ask())
-        opt.tell(gen_costs)
-        out.append(state(opt))
-    out.append(opt.ask())
-    return out
-
-
-# -- the ask/tell contract -------------------------------------------------------------
+# -- the registry, the status --------------------------------------------------------------
 @variant
-def test_registry_builds_the_peer_and_its_first_generation(key: str) -> None:
+def test_registry_builds_the_peer_around_the_initial_mean(key: str) -> None:
     s = VARIANTS[key]
     opt = make_optimizer(s, 0)
-    assert opt.name == s.name and (opt.generation, opt.pending) == (0, False)
-    population = opt.ask()
-    assert [c.index for c in population] == list(range(s.popsize))
-    assert all(c.generation == 1 for c in population)
+    assert opt.name == s.name
+    opt.ask()
     assert np.array_equal(opt.mean, MEAN0)  # the mean does not move before a tell
 
 
 @variant
-def test_recommendation_is_the_mean_and_status_is_journalable(key: str) -> None:
+def test_recommendation_is_the_mean_and_status_says_what_the_peer_did(key: str) -> None:
     s = VARIANTS[key]
     opt = make_optimizer(s, 3)
     for gen_costs in random_costs(4, 3, s.popsize):
         opt.ask()
         opt.tell(gen_costs)
-        assert np.array_equal(opt.recommendation, opt.mean)
-        status = opt.status()
-        assert status and json.loads(json.dumps(status)) == status
-        assert all(isinstance(v, float | str) for v in status.values())
+        assert np.array_equal(opt.recommendation, opt.mean) and opt.status()
     if s.name == "tpe":
         assert opt.status()["best_cost"] == min(map(min, random_costs(4, 3, s.popsize)))
         assert make_optimizer(s, 3).status() == {"model": "random (startup)"}
     else:
         assert opt.status()["sigma_factor"] == opt.last_sigma_factor
-
-
-@variant
-def test_ask_twice_returns_the_same_population_until_tell(key: str) -> None:
-    s = VARIANTS[key]
-    opt = make_optimizer(s, 1)
-    first = opt.ask()
-    assert opt.pending and opt.ask() == first and len(first) == s.popsize
-    opt.tell([float(i) for i in range(s.popsize)])
-    assert not opt.pending and opt.generation == 1
-    second = opt.ask()
-    assert second == opt.ask() and second != first and all(c.generation == 2 for c in second)
-
-
-@peer
-@pytest.mark.parametrize("costs", [
-    [1.0] * 6, [1.0] * 8, [], [1.0] * 6 + [math.nan], [1.0] * 6 + [math.inf],
-    [1.0] * 6 + [-math.inf], [1.0] * 6 + ["1.0"], [1.0] * 6 + [None], [1.0] * 6 + [True],
-    None,
-])
-def test_bad_costs_raise_and_leave_the_state_unchanged(key: str, costs: object) -> None:
-    s = PEERS[key]
-    good = random_costs(5, 4, s.popsize)
-    reference = make_optimizer(s, 2)
-    run(reference, good[:1])
-    expected = trajectory(reference, good, 1)
-
-    opt = make_optimizer(s, 2)
-    run(opt, good[:1])
-    population = opt.ask()
-    before = (state(opt), opt.learning_rates())
-    with pytest.raises(ValueError):
-        opt.tell(costs)  # type: ignore[arg-type]
-    assert (state(opt), opt.learning_rates()) == before and opt.ask() == population
-    assert trajectory(opt, good, 1) == expected  # the failed tell left no trace
-
-
-@peer
-def test_tell_before_ask_and_double_tell_are_rejected(key: str) -> None:
-    s = PEERS[key]
-    opt = make_optimizer(s, 0)
-    with pytest.raises(ValueError, match="ask"):
-        opt.tell([1.0] * s.popsize)
-    opt.ask()
-    opt.tell([float(i) for i in range(s.popsize)])
-    with pytest.raises(ValueError, match="ask"):
-        opt.tell([float(i) for i in range(s.popsize)])
-    assert opt.generation == 1
-
-
-@peer
-def test_numpy_costs_are_accepted(key: str) -> None:
-    s = PEERS[key]
-    opt = make_optimizer(s, 0)
-    opt.ask()
-    opt.tell(np.arange(s.popsize, dtype=np.float32))
-    assert opt.generation == 1
 
 
 PUSHES = {
@@ -222,128 +131,6 @@ def test_tpe_applied_stiffness_and_mean_never_leave_the_bounds(push: str, seed: 
     check_bounds(s, seed, push, list(np.random.default_rng(seed).normal(size=70)), 6)
     opt = make_optimizer(s, seed)
     assert all(c.sampled == c.applied for c in opt.ask())  # within the box by construction
-
-
-# -- determinism and the global random state ------------------------------------------
-@variant
-def test_same_seed_same_candidates_whatever_the_global_random_state(key: str) -> None:
-    s = VARIANTS[key]
-    costs = random_costs(1, 6, s.popsize)
-    a, b = make_optimizer(s, 42), make_optimizer(s, 42)
-    pops_a, pops_b = [], []
-    for k, gen_costs in enumerate(costs):
-        np.random.seed(k)  # disturb numpy's and Python's global states between every call
-        random.seed(k)
-        pops_a.append(a.ask())
-        np.random.rand(3)
-        random.random()
-        a.tell(gen_costs)
-        np.random.seed(12345)
-        random.seed(12345)
-        pops_b.append(b.ask())
-        b.tell(gen_costs)
-    assert pops_a == pops_b
-    assert state(a) == state(b)
-    assert run(make_optimizer(s, 43), costs[:1])[0] != pops_a[0]
-    assert run(make_optimizer(s, 42), costs[:1])[0] == pops_a[0]
-
-
-@variant
-def test_ask_tell_save_and_load_never_touch_the_global_random_states(key: str) -> None:
-    s = VARIANTS[key]
-    np.random.seed(7)
-    random.seed(7)
-    before, before_py = np.random.get_state(), random.getstate()
-    opt = make_optimizer(s, 3)
-    run(opt, random_costs(2, 5, s.popsize))
-    Optimizer.load(opt.save()).ask()
-    after = np.random.get_state()
-    assert np.array_equal(before[1], after[1]) and before[2:] == after[2:]
-    assert random.getstate() == before_py
-
-
-# -- snapshots -------------------------------------------------------------------------
-@variant
-@pytest.mark.parametrize("point", ["before_ask", "after_ask", "after_tell"])
-def test_save_and_load_at_every_point_continues_bit_identically(key: str, point: str) -> None:
-    s = VARIANTS[key]
-    generations = 6
-    costs = random_costs(11, generations, s.popsize)
-    costs[2] = [1.0] * s.popsize  # ties, too
-    expected = trajectory(make_optimizer(s, 9), costs, 0)
-    for stop in range(generations + 1):
-        if point == "after_tell" and stop == 0:
-            continue
-        opt = make_optimizer(s, 9)
-        run(opt, costs[:stop])
-        if point == "after_tell":
-            state(opt)  # read what the engine reads after a tell, then save
-        if point == "after_ask":
-            opt.ask()
-        restored = Optimizer.load(Optimizer.load(opt.save()).save())
-        assert type(restored) is type(opt)
-        assert (restored.generation, restored.pending) == (stop, point == "after_ask")
-        assert restored.learning_rates() == opt.learning_rates()
-        assert state(restored) == state(opt)
-        assert trajectory(restored, costs, stop) == expected[2 * stop:], (stop, point)
-
-
-_CHILD = """
-import json, sys
-from hilo_protocol.optimizer import Optimizer, OptimizerSettings, make_optimizer
-out = []
-for job in json.loads(sys.argv[1]):
-    if job["path"]:
-        opt = Optimizer.load(open(job["path"], "rb").read())
-    else:
-        opt = make_optimizer(OptimizerSettings(**job["settings"]), job["seed"])
-    pops = []
-    for c in job["costs"]:
-        pops.append([cand.sampled for cand in opt.ask()])
-        opt.tell(c)
-    out.append([pops, list(opt.mean), opt.sigma])
-print(json.dumps(out))
-"""
-
-
-def test_fresh_runs_and_restores_agree_in_another_process_with_another_hash_seed(
-        tmp_path: Path) -> None:
-    """The engine replays from the seed in a new process; snapshots move between them."""
-    jobs, expected = [], []
-    for key, s in sorted(VARIANTS.items()):
-        for seed, stop in ((1, 0), (2, 3)):
-            costs = random_costs(seed, 6, s.popsize)
-            opt = make_optimizer(s, seed)
-            run(opt, costs[:stop])
-            opt.ask()  # save with a pending population
-            path = tmp_path / f"{key}-{seed}.bin"
-            path.write_bytes(opt.save())
-            tail = []
-            for c in costs[stop:]:
-                tail.append([list(cand.sampled) for cand in opt.ask()])
-                opt.tell(c)
-            result = [tail, list(opt.mean), opt.sigma]
-            jobs.append({"path": str(path), "costs": costs[stop:]})
-            expected.append(result)
-            fresh = make_optimizer(s, seed)
-            pops = [[list(cand.sampled) for cand in p] for p in run(fresh, costs)]
-            settings_dict = {k: getattr(s, k) for k in s.__dataclass_fields__}
-            jobs.append({"path": "", "settings": settings_dict, "seed": seed, "costs": costs})
-            expected.append([pops, list(fresh.mean), fresh.sigma])
-    env = {**os.environ, "PYTHONHASHSEED": "12345",
-           "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
-    result = subprocess.run([sys.executable, "-W", "error", "-c", _CHILD, json.dumps(jobs)],
-                            env=env, capture_output=True, text=True, check=True, timeout=120)
-    assert json.loads(result.stdout) == json.loads(json.dumps(expected))
-
-
-@peer
-def test_damaged_snapshots_are_rejected(key: str) -> None:
-    data = make_optimizer(PEERS[key], 1).save()
-    with pytest.raises(ValueError, match="damaged"):
-        Optimizer.load(data[: len(data) // 2])
-    with pytest.raises(ValueError, match="damaged"):
-        Optimizer.load(data.split(b"\n", 1)[0] + b"\nnot a pickle")
 
 
 def test_importing_the_package_imports_neither_optuna_nor_pycma() -> None:

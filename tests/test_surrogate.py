@@ -1,4 +1,5 @@
-"""The recommended optimiser: paper CMA-ES trials, a GP surrogate's recommendation."""
+"""The recommended optimiser: paper CMA-ES trials, a GP surrogate's recommendation (the
+seam's contract — snapshots, bad tells, seeds — runs in tests/test_optimizer_contract.py)."""
 
 from __future__ import annotations
 
@@ -96,40 +97,6 @@ def test_recommendation_is_the_mean_until_enough_bouts_then_the_model() -> None:
     assert not np.array_equal(rec, opt.mean)
     assert np.linalg.norm(rec - [300, 120]) < np.linalg.norm(np.array([200, 200]) - [300, 120])
     assert opt.status()["model"] == "gp" and opt.status()["predicted_cost"] > 0
-
-
-@pytest.mark.parametrize("when", ["fresh", "pending", "told"])
-def test_snapshot_continues_bit_for_bit(when: str) -> None:
-    opt = make_optimizer(SURROGATE, seed=5)
-    run_generations(opt, 3)
-    if when == "pending":
-        opt.ask()
-    if when == "fresh":
-        opt = make_optimizer(SURROGATE, seed=5)
-    copy = Optimizer.load(opt.save())
-    assert copy.pending == opt.pending and copy.generation == opt.generation
-    assert np.array_equal(copy.recommendation, opt.recommendation)
-    assert run_generations(copy, 4, seed=9) == run_generations(opt, 4, seed=9)
-    assert np.array_equal(copy.recommendation, opt.recommendation)
-    assert copy.status() == opt.status()
-
-
-def test_bad_tell_changes_nothing() -> None:
-    opt = make_optimizer(SURROGATE, seed=5)
-    run_generations(opt, 2)
-    before = opt.save()
-    with pytest.raises(ValueError):
-        opt.tell([1.0, 2.0])  # nothing pending
-    cands = opt.ask()
-    with pytest.raises(ValueError):
-        opt.tell([1.0] * (len(cands) - 1))
-    with pytest.raises(ValueError):
-        opt.tell([float("nan")] * len(cands))
-    assert opt.generation == 2 and opt.pending
-    fresh = Optimizer.load(before)
-    assert fresh.ask() == cands
-    assert run_generations(fresh, 3) == run_generations(opt, 3)
-    assert np.array_equal(fresh.recommendation, opt.recommendation)
 
 
 QUICK = ["+participant=S1", "protocol=quick", "optimizer=surrogate",

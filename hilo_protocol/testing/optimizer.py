@@ -154,6 +154,8 @@ class OptimizerContract:
     loader: str = "hilo_protocol.optimizer.base:Optimizer.load"
     #: Generations the snapshot and determinism checks run.
     generations: int = 6
+    #: (seed, generations told) of each snapshot restored in a fresh process.
+    process_cases: tuple[tuple[int, int], ...] = ((1, 0), (2, 3), (3, 1))
 
     def make(self, seed: int) -> Optimizer:
         """A fresh optimiser drawing from ``seed``."""
@@ -309,8 +311,8 @@ class OptimizerContract:
         is this process's run (the engine replays a day from the seed)."""
         jobs: list[dict[str, Any]] = []
         expected: list[object] = []
-        for seed, stop in ((1, 0), (2, 3), (3, 1)):
-            costs = self.costs(seed)
+        for seed, stop in self.process_cases:
+            costs = self.costs(seed, max(self.generations, stop + 1))
             opt = self.make(seed)
             run(opt, costs[:stop])
             opt.ask()  # save with a pending population
