@@ -1,10 +1,11 @@
 """The conformance suites ship in the wheel and run from it, without this repository.
 
 A wheel is built from the work tree (hatchling, as ``pip wheel`` does), unpacked into a
-folder of its own, and a lab's test file — the driver suite on the simulator through a
-device profile, the optimiser contract on the recommended optimiser — is run by pytest
-in another folder with only the unpacked wheel (and the installed dependencies) on the
-path.
+folder of its own, and a lab's test file — the driver suite on the simulator and on the
+CAN driver (the shipped profile and DBC from the wheel's data, the virtual bus), both
+through a device profile; the optimiser contract on the recommended optimiser — is run
+by pytest in another folder with only the unpacked wheel (and the installed
+dependencies) on the path.
 """
 
 from __future__ import annotations
@@ -38,6 +39,16 @@ from hilo_protocol.testing.optimizer import OptimizerContract
 class TestOurSimulator(DriverConformance):
     def make_driver(self):
         return create_driver("sim", profile_context("sim", block_s=0.25))
+
+
+class TestOurExoOnTheVirtualBus(DriverConformance):
+    """docs/can.md §8's example, lock-step with the profile's simulated firmware."""
+
+    streaming = True
+
+    def make_driver(self):
+        return create_driver("can", profile_context(
+            "exo_h3", limits={"max_torque_nm": 5.0}, block_s=0.25))
 
 
 class TestOurOptimiser(OptimizerContract):

@@ -39,8 +39,10 @@ This module imports pytest (its fixture and skips): install it with
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 import math
+import os
 import threading
 import time
 from collections.abc import Iterator
@@ -82,7 +84,10 @@ def profile_context(profile: str | Path = "exo_h3", *, realtime: bool = False,
     profile's options overridden key by key (nested mappings merged), e.g.
     ``interface="socketcan", channel="can0", simulated_firmware={"enabled": False}``.
     The participant is ``S1`` (seed ``seed``), trained leg left, the normative path and
-    the default controller; device time in lock-step, the wall clock if ``realtime``.
+    the default controller; device time in lock-step, the wall clock if ``realtime``. On
+    python-can's virtual bus (the shipped CAN profiles' default, with their simulated
+    firmware) every context gets a channel of its own unless ``channel`` is given, so the
+    two drivers one check opens at once do not hear each other.
     """
     from omegaconf import OmegaConf
 
@@ -105,7 +110,18 @@ def profile_context(profile: str | Path = "exo_h3", *, realtime: bool = False,
         controller=ControllerSettings(math.radians(1.0), 10.0, 40.0), limits=device_limits,
         rate_hz=float(rate_hz if rate_hz is not None else cfg.get("rate_hz", 100.0)),
         clock=WallClock() if realtime else SimulatedClock(), realtime=realtime,
-        options=_merge(cfg.get("options") or {}, options))
+        options=_with_own_virtual_channel(_merge(cfg.get("options") or {}, options),
+                                          "channel" in options))
+
+
+_virtual_channels = itertools.count()
+
+
+def _with_own_virtual_channel(options: dict[str, Any], given: bool) -> dict[str, Any]:
+    if options.get("interface") == "virtual" and not given:
+        channel = options.get("channel", "hilo")
+        options["channel"] = f"{channel}-{os.getpid()}-{next(_virtual_channels)}"
+    return options
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
