@@ -11,36 +11,22 @@ from hilo_protocol.drivers.base import DeviceDriver
 from hilo_protocol.drivers.can import CanExoskeleton
 from hilo_protocol.drivers.can.isolated import IsolatedCan
 from hilo_protocol.drivers.sim import SimulatedExoskeleton
-from hilo_protocol.testing.driver import CommandMonitor, DriverConformance, WireCommand
-from tests.can_helpers import BusMonitor, can_context, command, fake_context
+from hilo_protocol.testing.can_wire import CanWire
+from hilo_protocol.testing.driver import CommandMonitor, DriverConformance
+from tests.can_helpers import can_context, command, fake_context
 from tests.fakes import FakeExoskeleton
 
 
-class CanWire(BusMonitor):
-    """The CAN driver's commands as a second node on its channel decodes them (cantools)."""
-
-    def commands(self) -> list[WireCommand]:
-        out = []
-        for s in self.poll():
-            if s.message == "TorqueCommand":
-                out.append(WireCommand("torque", s.joint, s.signals["Torque"],
-                                       bool(s.signals["Enable"])))
-            elif s.message == "Control":
-                out.append(WireCommand("enable", enable=bool(s.signals["Enable"])))
-            elif s.message == "Sync":
-                out.append(WireCommand("step"))
-        return out
-
-
 class CanConformance(DriverConformance):
-    """The CAN driver: streaming, its wire watched on the same channel."""
+    """The CAN driver: streaming, its wire watched on the same channel by the packaged
+    monitor (a second python-can node decoding with cantools from the profile's DBC)."""
 
     streaming = True
 
     def command_monitor(self, driver: DeviceDriver) -> CommandMonitor | None:
         assert isinstance(driver, CanExoskeleton)
         try:
-            return CanWire(driver.options.channel, interface=driver.options.interface)
+            return CanWire(driver.context.options)
         except (can.CanError, OSError, ValueError) as exc:  # no second handle on this one
             pytest.skip(f"cannot watch {driver.options.interface} {driver.options.channel}: "
                         f"{exc}")

@@ -32,6 +32,7 @@ from pathlib import Path
 import hilo_protocol
 from hilo_protocol.drivers import create_driver
 from hilo_protocol.optimizer import OptimizerSettings
+from hilo_protocol.testing.can_wire import CanWire
 from hilo_protocol.testing.driver import DriverConformance, profile_context
 from hilo_protocol.testing.optimizer import OptimizerContract
 
@@ -49,6 +50,9 @@ class TestOurExoOnTheVirtualBus(DriverConformance):
     def make_driver(self):
         return create_driver("can", profile_context(
             "exo_h3", limits={"max_torque_nm": 5.0}, block_s=0.25))
+
+    def command_monitor(self, driver):
+        return CanWire(driver.context.options)
 
 
 class TestOurOptimiser(OptimizerContract):
@@ -101,3 +105,6 @@ def test_a_lab_runs_both_suites_from_the_unpacked_wheel(wheel: Path, tmp_path: P
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
     summary = run.stdout.strip().splitlines()[-1]
     assert " passed" in summary and "failed" not in summary and "error" not in summary, summary
+    # only the simulator's streaming and wire checks are skipped (it neither streams nor
+    # has a wire); the CAN driver's wire is watched by the packaged monitor
+    assert "4 skipped" in summary, summary

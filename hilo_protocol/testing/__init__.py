@@ -14,6 +14,7 @@ package does not import pytest, importing a suite's module does.
 
       # test_our_exo.py — pytest test_our_exo.py
       from hilo_protocol.drivers import create_driver
+      from hilo_protocol.testing.can_wire import CanWire
       from hilo_protocol.testing.driver import DriverConformance, profile_context
 
       class TestOurExo(DriverConformance):
@@ -24,6 +25,12 @@ package does not import pytest, importing a suite's module does.
               return create_driver("can", profile_context(
                   "exo_h3", realtime=True, interface="socketcan", channel="can0",
                   limits={"max_torque_nm": 5.0}, simulated_firmware={"enabled": False}))
+
+          def command_monitor(self, driver):  # the wire checks (generic CAN layout)
+              return CanWire(driver.context.options)
+
+  :mod:`hilo_protocol.testing.can_wire` — :class:`~hilo_protocol.testing.can_wire.CanWire`,
+  a second node on a CAN channel decoding the host's commands from the profile's DBC.
 
 * :mod:`hilo_protocol.testing.optimizer` —
   :class:`~hilo_protocol.testing.optimizer.OptimizerContract`, the ask/tell contract:

@@ -19,6 +19,9 @@ its own device does the same in a test file of its own, on an installed package:
                 "exo_h3", realtime=True, interface="socketcan", channel="can0",
                 simulated_firmware={"enabled": False}))
 
+        def command_monitor(self, driver: DeviceDriver) -> CommandMonitor:
+            return CanWire(driver.context.options)  # hilo_protocol.testing.can_wire
+
 What it checks: a trial's samples (count, shapes, time, finite, within the limits),
 stiffness clamping, a non-finite stiffness as a fault never sent, the fault latch and the
 explicit re-arm, the emergency stop (from the trial's own callback and from another
