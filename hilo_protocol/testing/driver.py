@@ -9,7 +9,8 @@ its own device does the same in a test file of its own, on an installed package:
     # test_our_exo.py — run with: pytest test_our_exo.py
     from hilo_protocol.drivers import create_driver
     from hilo_protocol.drivers.base import DeviceDriver
-    from hilo_protocol.testing.driver import DriverConformance, profile_context
+    from hilo_protocol.testing.can_wire import CanWire
+    from hilo_protocol.testing.driver import CommandMonitor, DriverConformance, profile_context
 
     class TestOurExo(DriverConformance):
         streaming = True  # it commands torque sample by sample through limit_torque
@@ -20,7 +21,7 @@ its own device does the same in a test file of its own, on an installed package:
                 simulated_firmware={"enabled": False}))
 
         def command_monitor(self, driver: DeviceDriver) -> CommandMonitor:
-            return CanWire(driver.context.options)  # hilo_protocol.testing.can_wire
+            return CanWire(driver.context.options)  # a second node on can0
 
 What it checks: a trial's samples (count, shapes, time, finite, within the limits),
 stiffness clamping, a non-finite stiffness as a fault never sent, the fault latch and the
