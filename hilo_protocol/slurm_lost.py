@@ -60,7 +60,8 @@ def install(sweep: Path) -> None:
         except utils.UncompletedJobError as exc:
             return [lost_job_result(job, exc, sweep)]
 
-    core.Job.results = tolerant  # type: ignore[method-assign]
+    # a plain function in place of submitit's generic method, for the sweep's length
+    core.Job.results = tolerant  # type: ignore[method-assign,assignment]
 
 
 def uninstall() -> None:

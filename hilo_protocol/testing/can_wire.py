@@ -18,7 +18,7 @@ On hardware it needs an interface where a second handle sees the host's own fram
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from hilo_protocol.testing.driver import WireCommand
 
@@ -42,8 +42,11 @@ class CanWire:
         """Listen on the channel of a CAN profile's ``options`` (a context's options)."""
         import can
         import cantools
+        from cantools.database.can import Database
 
-        dbc = cantools.database.load_file(str(_database_path(options["database"])))
+        # a message database: load_file returns a diagnostics one only for a .cdd file
+        dbc = cast(Database, cantools.database.load_file(
+            str(_database_path(options["database"]))))
         messages, signals = options["messages"], options["signals"]
         #: frame id → (kind, joint, DBC message, {field: signal})
         self._routes: dict[int, tuple[str, int | None, Any, dict[str, str]]] = {}

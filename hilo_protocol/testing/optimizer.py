@@ -40,7 +40,7 @@ import random
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -271,14 +271,16 @@ class OptimizerContract:
     def test_ask_tell_save_and_load_leave_the_global_random_states_alone(self) -> None:
         np.random.seed(7)
         random.seed(7)
-        before, before_py = np.random.get_state(), random.getstate()
+        # the legacy state: a tuple (name, keys, pos, has_gauss, cached_gaussian)
+        before = cast(tuple[Any, ...], np.random.get_state())
+        before_py = random.getstate()
         opt = self.make(3)
         run(opt, self.costs(2, 5))
         opt.ask()
         restored = self.load(opt.save())
         restored.tell(self.costs(3, 1)[0])
         self.load(restored.save()).ask()
-        after = np.random.get_state()
+        after = cast(tuple[Any, ...], np.random.get_state())
         assert np.array_equal(before[1], after[1]) and before[2:] == after[2:]
         assert random.getstate() == before_py
 
