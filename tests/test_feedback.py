@@ -330,6 +330,9 @@ def test_port_in_use_is_one_line_before_anything_runs(cli: CLI) -> None:
     assert not cli.participant("S1", "quick").exists()
 
 
+@pytest.mark.slow  # real time: twice (2 of many CI runs, never on an idle machine) the
+# session had not ended 120 s after its Ctrl-C while every core was saturated; cause not
+# found — a hang now fails with the session's log, and kills it
 def test_ctrl_c_stops_the_session_and_the_server(cli: CLI) -> None:
     session = SessionProcess(cli, "+participant=S1", *SHORT, "protocol.optimisation.trial_s=30",
                              "realtime=true", "feedback.enabled=true", "feedback.port=0",
@@ -519,7 +522,14 @@ class SessionProcess:
         return self.url
 
     def wait(self, timeout: float = 120) -> int:
-        code = self.proc.wait(timeout=timeout)
+        try:
+            code = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:  # a hang: its log, and nothing left running
+            self.proc.kill()
+            self.proc.wait()
+            self._reader.join(5)
+            raise AssertionError(f"the session did not end within {timeout:g} s:\n"
+                                 + "\n".join(self.lines)) from None
         self.ended = self.ended or time.monotonic()
         self._reader.join(5)
         for stream in (self.proc.stdout, self.proc.stderr):
@@ -532,13 +542,6 @@ class SessionProcess:
 def chromium() -> Iterator[str]:
     """The chromium binary, or a skip (a failure under CI) if there is none."""
     yield _need_chromium()
-
-
-def read_pixel(browser: Chromium, xy: list[float]) -> list[int]:
-    """RGBA of the page's canvas at device pixel ``xy``."""
-    return browser.js(
-        "Array.from(document.getElementById('canvas').getContext('2d')"
-        f".getImageData({int(xy[0])}, {int(xy[1])}, 1, 1).data)")
 
 
 def test_page_in_a_real_browser_during_a_realtime_session(cli: CLI, chromium: str,
@@ -568,9 +571,12 @@ def test_page_in_a_real_browser_during_a_realtime_session(cli: CLI, chromium: st
         assert frame["title"].startswith("Bout 1 · Trial") and frame["step_left_s"] > 0
         hip, knee = record["lastPose"]
         assert -30 < hip < 60 and -10 < knee < 90  # degrees, a walking pose
-        # the canvas: the pose's dot and the white reference path are really drawn
-        browser.js(f"{h}.posesDrawn")
-        px = read_pixel(browser, record["lastPosePx"])
+        # the canvas: the pose's dot is really drawn where the page says it drew it last
+        # (one evaluation: a frame drawn between two would move the dot)
+        px = browser.js(
+            f"(() => {{ const xy = {h}.lastPosePx; return Array.from(document"
+            ".getElementById('canvas').getContext('2d')"
+            ".getImageData(Math.trunc(xy[0]), Math.trunc(xy[1]), 1, 1).data); })()")
         assert px[3] == 255 and px[:3] != [0, 0, 0]
         start = browser.js(f"{h}.config.points[0]")
         assert start is not None
