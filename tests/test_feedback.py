@@ -571,13 +571,17 @@ def test_page_in_a_real_browser_during_a_realtime_session(cli: CLI, chromium: st
         assert frame["title"].startswith("Bout 1 · Trial") and frame["step_left_s"] > 0
         hip, knee = record["lastPose"]
         assert -30 < hip < 60 and -10 < knee < 90  # degrees, a walking pose
-        # the canvas: the pose's dot is really drawn where the page says it drew it last
-        # (one evaluation: a frame drawn between two would move the dot)
-        px = browser.js(
-            f"(() => {{ const xy = {h}.lastPosePx; return Array.from(document"
-            ".getElementById('canvas').getContext('2d')"
-            ".getImageData(Math.trunc(xy[0]), Math.trunc(xy[1]), 1, 1).data); })()")
-        assert px[3] == 255 and px[:3] != [0, 0, 0]
+        # the canvas: the pose's dot is really drawn where the page says it drew it last.
+        # One evaluation (a frame drawn between two would move the dot), and only while
+        # the frame shown has a pose (a break's frames have none: no dot on the canvas).
+        pixel = (f"(() => {{ const f = {h}.lastFrame, xy = {h}.lastPosePx;"
+                 " if (!f || !f.pose || !xy) return null; return Array.from(document"
+                 ".getElementById('canvas').getContext('2d')"
+                 ".getImageData(Math.trunc(xy[0]), Math.trunc(xy[1]), 1, 1).data); })()")
+        deadline = time.monotonic() + 60  # a hang guard: the next trial's frames at most
+        while (px := browser.js(pixel)) is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert px is not None and px[3] == 255 and px[:3] != [0, 0, 0], px
         start = browser.js(f"{h}.config.points[0]")
         assert start is not None
         text = browser.js("document.getElementById('panel').innerText")
