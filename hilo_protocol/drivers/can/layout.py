@@ -20,7 +20,7 @@ import numpy as np
 from cantools.database.can import Database
 
 from hilo_protocol.drivers.can.options import JOINT_NAMES, CanOptions
-from hilo_protocol.drivers.can.packed import PackedLayout
+from hilo_protocol.drivers.can.packed import PackedLayout, signal_range
 from hilo_protocol.errors import UserError
 from hilo_protocol.resources import devices_dir
 
@@ -81,7 +81,7 @@ class Codec:
             self.signals[name] = (signal_name, UNIT_FACTORS[unit])
         self.template: dict[str, float] = {}  # unmapped signals: zero, or nearest to it
         for s in message.signals:
-            lo, hi = _signal_range(s)
+            lo, hi = signal_range(s)
             self.template[s.name] = min(max(0.0, lo), hi)
 
     def has(self, field: str) -> bool:
@@ -91,7 +91,7 @@ class Codec:
     def range(self, field: str) -> tuple[float, float]:
         """The SI range a field's signal can carry."""
         name, factor = self.signals[field]
-        lo, hi = _signal_range(self.message.get_signal_by_name(name))
+        lo, hi = signal_range(self.message.get_signal_by_name(name))
         return lo * factor, hi * factor
 
     def modulus(self, field: str) -> int:
@@ -114,19 +114,6 @@ class Codec:
         raw = self.message.decode(bytes(data), decode_choices=False, scaling=True)
         return {field: float(raw[name]) * factor for field, (name, factor) in
                 self.signals.items() if name in raw}
-
-
-def _signal_range(signal: Any) -> tuple[float, float]:
-    """What a signal can carry: its declared [min|max], within its bit range."""
-    bits = signal.length
-    raw_lo, raw_hi = (-(2 ** (bits - 1)), 2 ** (bits - 1) - 1) if signal.is_signed else (
-        0, 2**bits - 1)
-    a, b = raw_lo * signal.scale + signal.offset, raw_hi * signal.scale + signal.offset
-    lo, hi = min(a, b), max(a, b)
-    if signal.minimum is not None and signal.maximum is not None and (
-            signal.minimum < signal.maximum):
-        lo, hi = max(lo, signal.minimum), min(hi, signal.maximum)
-    return lo, hi
 
 
 def resolve_database(name: str) -> Path:
