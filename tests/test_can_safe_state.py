@@ -382,3 +382,26 @@ def test_stall_re_arm_stall_is_caught_every_time(monkeypatch: pytest.MonkeyPatch
         for r in releases:
             r.set()
         driver.close()
+
+
+@pytest.mark.parametrize("isolated", [False, True], ids=["in-process", "isolated"])
+def test_a_re_arm_is_not_answered_by_a_heartbeat_from_before_the_stop(isolated: bool) -> None:
+    """A slow device: every frame it receives is handled 0.3 s later, while its
+    heartbeats (every 0.1 s) go on reporting the state before. An emergency stop then an
+    immediate re-arm: the heartbeats heard just after the clear still say ``disabled``
+    (from before the stop); the re-arm must wait for the device's own report of the stop
+    and then for its clear, so that the next trial runs (a CI run of the conformance
+    suite: the stop's fault frame came after the re-arm and stopped the next trial)."""
+    from hilo_protocol.drivers.can.isolated import IsolatedCan
+    context = can_context(realtime=True, patient=True, simulated_firmware={
+        "faults": {"receive_delay_s": 0.3}})
+    driver = IsolatedCan(context) if isolated else CanExoskeleton(context)
+    try:
+        driver.emergency_stop("the operator's button")
+        driver.arm()
+        assert not driver.faulted
+        result = driver.run_trial(command(1.0))
+        assert result.completed, (result.fault, driver.safety.history)
+        assert not driver.faulted
+    finally:
+        driver.close()

@@ -86,22 +86,6 @@ class TestCanIsolated(DriverConformance):
     def make_driver(self) -> DeviceDriver:
         return IsolatedCan(can_context(realtime=True, patient=True, block_s=0.1))
 
-    # Known, found in the last CI rehearsal of 2026-12-24 and not yet understood: on the
-    # isolated driver, the trial right after emergency_stop() + arm() did not complete in
-    # the slow stage's sequence (both passed there on 2026-12-23, and pass when run
-    # alone). It fails safe (no assistance), but a re-arm must work: the first thing to
-    # look at (suspects: that day's H3 start-up frames at re-arm, the suite's move).
-    _REARM = pytest.mark.xfail(reason="known regression: the trial after a re-arm does not "
-                                      "complete on the isolated driver (see the comment)")
-
-    @_REARM
-    def test_torque_ramps_up_after_re_arming(self, driver: DeviceDriver) -> None:
-        super().test_torque_ramps_up_after_re_arming(driver)
-
-    @_REARM
-    def test_every_re_arm_restores_every_guard(self, driver: DeviceDriver) -> None:
-        super().test_every_re_arm_restores_every_guard(driver)
-
     def test_the_watchdog_supervises_the_loop(self, driver: DeviceDriver) -> None:
         assert isinstance(driver, IsolatedCan)  # the watchdog is in the loop's process
         assert driver.run_trial(command(self.trial_s)).completed

@@ -198,7 +198,16 @@ def as_nobody() -> list[str]:
         return []
     if shutil.which("setpriv") is None:
         pytest.skip("root ignores permission bits and there is no setpriv to drop them")
-    return ["setpriv", "--reuid=nobody", "--regid=nogroup", "--clear-groups"]
+    prefix = ["setpriv", "--reuid=nobody", "--regid=nogroup", "--clear-groups"]
+    probe = subprocess.run([*prefix, *cli_command(), "--version"], capture_output=True,
+                           text=True, timeout=120, check=False, cwd="/")
+    if probe.returncode != 0:  # e.g. a virtual environment inside a 0700 folder
+        why = (f"the unprivileged user cannot run {cli_command()[0]}: "
+               f"{probe.stderr.strip()[-300:]}")
+        if os.environ.get("CI") == "true":
+            pytest.fail(why)
+        pytest.skip(why)
+    return prefix
 
 
 @pytest.fixture

@@ -120,6 +120,8 @@ class CanExoskeleton(DeviceDriver):
         #: Set by every safe state: no live frame goes out (checked per frame, under the
         #: wire lock) until the next trial starts armed, i.e. after an explicit re-arm.
         self._safe_latched = False
+        #: When this host last sent the device an emergency stop not yet cleared by a re-arm.
+        self._estop_sent_at: float | None = None
         self.bus = bus if bus is not None else self._open_bus()
         self._firmware_bus: can.BusABC | None = None
         self.firmware: SimulatedFirmware | None = None
@@ -337,19 +339,32 @@ class CanExoskeleton(DeviceDriver):
         if run is not None:
             run.finish(False)
         if fault.kind == FaultKind.emergency_stop and fault.source != "device":
+            self._estop_sent_at = time.perf_counter()
             self.send_frame(self.layout.frame("emergency_stop",
                                               source=0.0 if fault.source == "operator" else 2.0))
 
     def _arm(self) -> None:
-        """Clear the device's fault and wait until its heartbeat no longer reports one."""
+        """Clear the device's fault and wait until its heartbeat no longer reports one.
+
+        A heartbeat received after the clear may have left the device before the device
+        read the emergency stop this host sent it (a heartbeat in flight): taken as the
+        clear's answer, the re-arm would end and the device's own fault, still on its way,
+        would stop the next trial. So, after an emergency stop of ours, the device is first
+        heard reporting it (its fault frame, or a heartbeat no longer ``disabled``); every
+        ``disabled`` heard after that answers the clear."""
         self.loop.error_times.clear()
+        wait_s = max(self.options.connect_timeout_s, 3 * self.options.heartbeat_period_s)
+        hb = self.layout.codecs["device_heartbeat"]
+        since, self._estop_sent_at = self._estop_sent_at, None
+        if since is not None and hb is not None:
+            self._device_reports_the_stop(since, time.perf_counter() + wait_s)
         sent = time.perf_counter()
         self.send_control(enable=False, clear_fault=True)
         self.send_start()  # a packed layout's start-up frames again (none for the generic)
-        if self.layout.codecs["device_heartbeat"] is None:
+        if hb is None:
             time.sleep(self.options.heartbeat_period_s)
             return
-        deadline = sent + max(self.options.connect_timeout_s, 3 * self.options.heartbeat_period_s)
+        deadline = sent + wait_s
         while time.perf_counter() < deadline:
             if self.loop.device_state_at > sent and self.loop.device_state in (
                     "disabled", "enabled"):
@@ -357,6 +372,18 @@ class CanExoskeleton(DeviceDriver):
             time.sleep(0.005)
         raise DeviceFault(f"the device still reports {self.loop.device_state!r} after the "
                           "re-arm (is its emergency-stop button released?)")
+
+    def _device_reports_the_stop(self, since: float, deadline: float) -> None:
+        """Wait (until ``deadline``) to hear the device report the emergency stop sent at
+        ``since``: a fault frame, or a heartbeat of a faulted or stopped device."""
+        loop = self.loop
+        while time.perf_counter() < deadline:
+            if loop.device_fault_at > since or (loop.device_state_at > since and
+                                                loop.device_state in ("estopped", "faulted")):
+                return
+            time.sleep(0.005)
+        log.warning("re-arm: the device did not report the emergency stop sent to it; "
+                    "clearing its fault all the same")
 
     def _start_day(self, day: int, state: dict[str, Any] | None) -> None:
         if self.firmware is not None:

@@ -24,6 +24,7 @@ frames; and :meth:`press_estop` is its emergency-stop button.
 
 from __future__ import annotations
 
+import collections
 import heapq
 import itertools
 import logging
@@ -109,6 +110,8 @@ class SimulatedFirmware:
         self.silent_since: float | None = None
         self.max_command = 0.0
         self._delayed: list[tuple[float, int, can.Message]] = []
+        #: Frames received and not yet handled (``faults.receive_delay_s``): (due, frame).
+        self._inbox: collections.deque[tuple[float, can.Message]] = collections.deque()
         self._order = itertools.count()
         self._lock = threading.RLock()
         self._idle = threading.Event()
@@ -195,12 +198,20 @@ class SimulatedFirmware:
                     due.append(next_tick)
                 if self._delayed:
                     due.append(self._delayed[0][0])
+                if self._inbox:
+                    due.append(self._inbox[0][0])
                 msg = self.bus.recv(max(min(due) - now, 0.0))
                 now = time.perf_counter()
                 with self._lock:
+                    latency = self.faults.receive_delay_s
                     while msg is not None:  # every frame received before the next period
-                        self._receive(msg, now)
+                        if latency:
+                            self._inbox.append((now + latency, msg))
+                        else:
+                            self._receive(msg, now)
                         msg = self.bus.recv(0.0)
+                    while self._inbox and self._inbox[0][0] <= now:
+                        self._receive(self._inbox.popleft()[1], now)
                     self._flush_delayed(now)
                     if not self.lockstep and now >= next_tick:
                         self._tick()

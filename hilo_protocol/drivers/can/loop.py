@@ -284,6 +284,8 @@ class HostLoop:
         self.last_device_heartbeat = self._heartbeat_clock()
         self.device_state = "unknown"  # from the device heartbeat: disabled, enabled, ...
         self.device_state_at = 0.0
+        #: When the device last sent a fault frame (``time.perf_counter()`` of its receipt).
+        self.device_fault_at = 0.0
         self.device_heard = threading.Event()
         self.error_times: list[float] = []
         self.last_poke = 0.0
@@ -375,6 +377,7 @@ class HostLoop:
             code = int(f.get("code", 0))
             name = self.layout.fault_codes.get(code, f"code {code}")
             joint_name = self.layout.joint_of_id(int(f.get("joint", 0)))
+            self.device_fault_at = now
             self.device_heard.set()
             kind = FaultKind.emergency_stop if name == "EMERGENCY_STOP" else \
                 FaultKind.device_fault

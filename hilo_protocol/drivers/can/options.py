@@ -141,6 +141,9 @@ class FirmwareFaults:
     delay_s: float = 0.0  # ... by this long
     silent_after_s: float | None = None  # device time after which the device says nothing
     error_frames: float = 0.0  # probability per tick of an error frame on the bus
+    #: Every frame the device receives is handled this long after it arrived, in order
+    #: (a slow device: its heartbeats meanwhile report the state before the frame).
+    receive_delay_s: float = 0.0
     seed: int = 0
 
 

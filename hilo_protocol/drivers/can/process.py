@@ -223,10 +223,12 @@ def device_main(conn: Any, sock: Any, context: DeviceContext, options: CanOption
             conn.send(("ok", _device_call(firmware, kind, args)))
         except Exception as exc:
             conn.send(("error", type(exc).__name__, str(exc)))
-    if orphaned and not bus.peer_closed:  # the engine is gone; the host may not be
+    if orphaned and not bus.drained:  # the engine is gone; the host may not be
         log.info("the engine process is gone; the device runs on until the host is gone")
         end = time.monotonic() + ORPHAN_GRACE_S
-        while not bus.peer_closed and time.monotonic() < end:
+        # until the host's end is closed and every frame it sent before (its safe state)
+        # has been read: a send that found it closed does not end the wait
+        while not bus.drained and time.monotonic() < end:
             time.sleep(0.05)
         time.sleep(0.2)  # the host's last frames are handled
     firmware.stop()

@@ -55,7 +55,10 @@ class SocketBus(can.BusABC):
         starts talking before the host listens; else :class:`can.CanError`."""
         self.sock = sock
         self.sock.setblocking(False)
-        self.peer_closed = False
+        #: The other end is closed and everything it sent before has been read.
+        self.drained = False
+        #: A send found the other end closed (its last frames may still wait to be read).
+        self.unreachable = False
         self.drop_when_full = drop_when_full
         self.overflowed = 0
         self.channel_info = str(channel)
@@ -81,12 +84,12 @@ class SocketBus(can.BusABC):
                     raise can.CanError("socket bus: send buffer full") from None
                 self.sock.send(packet)
         except (BrokenPipeError, ConnectionResetError):
-            self.peer_closed = True
+            self.unreachable = True
         except BlockingIOError:
             raise can.CanError("socket bus: send buffer full") from None
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if self.peer_closed:
+        if self.drained:
             if timeout:
                 time.sleep(timeout)  # as silent as a bus with nobody on it
             return None, False
@@ -100,9 +103,17 @@ class SocketBus(can.BusABC):
         except (ConnectionResetError, OSError):
             packet = b""
         if not packet:
-            self.peer_closed = True
+            self.drained = True
             return None, False
         return decode(packet), False
+
+    @property
+    def peer_closed(self) -> bool:
+        """The other node is gone (a send failed, or its end is closed and read to the end).
+
+        A failed send does not stop the reading: the frames the other node sent before it
+        closed (the host's last safe state) are still received, in order, until the end."""
+        return self.drained or self.unreachable
 
     def shutdown(self) -> None:
         """Close this end."""
