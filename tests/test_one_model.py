@@ -5,7 +5,8 @@
   safety envelope's ramp) on the same poses;
 * the open-loop plant API, fed the closed loop's torques, walks the closed loop's poses;
 * ``device=sim`` and ``device=exo_h3`` (simulated firmware, lock-step) give the same trial
-  costs, and the same first generation of a quick day from the command line;
+  costs; told the bus's resolution, the simulator gives the CAN device's samples bit for
+  bit, and the same first generation of a quick day from the command line;
 * the default error-rate filter keeps the loop stable at ``K = 400`` for the lightest limbs.
 """
 
@@ -28,7 +29,7 @@ from hilo_protocol.drivers.sim import STATE_VERSION, SimulatedExoskeleton
 from hilo_protocol.errors import UserError
 from hilo_protocol.reference_path import NORMATIVE_FOURIER, path_from_fourier
 from hilo_protocol.sim import PathTables, SimState, TrialSimulation, draw_participant
-from tests.can_helpers import can_context
+from tests.can_helpers import DBC, can_context
 from tests.conftest import CLI
 
 PATH = path_from_fourier(NORMATIVE_FOURIER, 1000)
@@ -143,6 +144,19 @@ PATIENT_OPTIONS = {"heartbeat_timeout_s": 5.0,
 PATIENT_CLI = [f"device.limits.{k}={v}" for k, v in PATIENT_LIMITS.items()]
 
 
+def wire_resolution() -> dict[str, float]:
+    """The ``exo_h3`` profile's steps (its DBC's scales), as the sim driver's options."""
+    angle = DBC.get_message_by_name("JointState").get_signal_by_name("Angle")
+    torque = DBC.get_message_by_name("TorqueCommand").get_signal_by_name("Torque")
+    assert (angle.unit, torque.unit) == ("rad", "Nm")
+    return {"angle_resolution_rad": float(angle.scale),
+            "torque_resolution_nm": float(torque.scale)}
+
+
+WIRE = wire_resolution()
+WIRE_CLI = [f"++device.options.{k}={v}" for k, v in WIRE.items()]
+
+
 def _agreement(points: list[tuple[float, float]], duration_s: float) -> list[float]:
     context = can_context(seed=1, limit_overrides=PATIENT_LIMITS, **PATIENT_OPTIONS)
     can = CanExoskeleton(context)
@@ -174,6 +188,54 @@ def test_sim_and_can_give_the_same_trial_costs_over_the_box() -> None:
     assert len(points) >= 20 and max(errors) < 0.01, errors
 
 
+@pytest.mark.parametrize("hip, knee", [(400.0, 400.0), (0.0, 0.0), (330.0, 70.0)])
+def test_with_the_buss_resolution_sim_and_can_give_the_same_samples(hip: float,
+                                                                     knee: float) -> None:
+    """The simulator measuring the pose and applying the torque in the exo_h3 profile's
+    steps is the CAN device in lock-step, bit for bit: the same angles, references,
+    errors and torques, so the same costs — also at K = 400, where the loop chatters and
+    without the steps a 10⁻⁴ rad difference grows to percents of the cost."""
+    context = can_context(seed=1, limit_overrides=PATIENT_LIMITS, **PATIENT_OPTIONS)
+    can = CanExoskeleton(context)
+    sim = SimulatedExoskeleton(dataclasses.replace(context, options=dict(WIRE)))
+    k = np.array([[hip, knee], [50.0, 50.0]])
+    try:
+        out = []
+        for driver in (can, sim):
+            driver.start_day(1, None)
+            result = driver.run_trial(TrialCommand("t", 4.0, k, True, 7))
+            assert result.completed, result.fault
+            out.append(result.samples)
+        a, b = out
+        for field in ("angle", "reference", "tracking_error", "torque"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+        assert can.state()["firmware"] == sim.state()["model"]
+    finally:
+        can.close()
+        sim.close()
+
+
+def test_the_resolution_is_what_a_bus_carries() -> None:
+    """The measured pose is the pose rounded to the step, half to even (a DBC signal's
+    encode, then decode); the participant's torque likewise; 0 is exact."""
+    k = np.array([[300.0, 250.0], [50.0, 50.0]])
+    exact = closed_loop(k, duration_s=3.0)._block(0, 300)
+    stepped = TrialSimulation(draw_participant(1), TABLES, CONTROLLER, 40.0, 100.0, 0, k, True,
+                              3.0, 5, SimState(), ramp_s=1.0, angle_resolution=1e-4,
+                              torque_resolution=0.01)
+    block = stepped.run()
+    np.testing.assert_array_equal(block.angle[0], np.round(exact.angle[0] / 1e-4) * 1e-4)
+    assert np.all(np.round(block.angle / 1e-4) * 1e-4 == block.angle)
+    assert not np.array_equal(block.angle, exact.angle)
+    # the commanded torque is recorded; the participant walks the applied (stepped) one
+    open_ = TrialSimulation(draw_participant(1), TABLES, None, 40.0, 100.0, 0, k, True, 3.0, 5,
+                            SimState())
+    walked = [open_.pose]
+    for n in range(299):
+        walked.append(open_.step(np.round(block.torque[n] / 0.01) * 0.01))
+    np.testing.assert_array_equal(np.round(np.array(walked) / 1e-4) * 1e-4, block.angle)
+
+
 def _first_generation(cli: CLI, device: str, *extra: str) -> list[float]:
     patient = [*PATIENT_CLI]
     if device == "exo_h3":
@@ -196,27 +258,20 @@ SHORT = ["protocol.familiarisation.duration_s=4", "protocol.optimisation.trial_s
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "known, open under issue 13: S1's trial at K_knee = 400 differs by 1.8-6.5 %. At "
-    "high stiffness the loop saturates and chatters (B = 10*sqrt(K) through the 8 Hz "
-    "filter): a 1e-6 relative change of the dead band alone moves such a trial's cost "
-    "by 3 % on device=sim, and the bus quantises angles to 1e-4 rad, so no per-trial "
-    "agreement is possible there unless the simulator quantises as the bus does."))
 def test_a_first_generation_is_the_same_on_sim_and_can(cli: CLI) -> None:
-    sim = np.array(_first_generation(cli, "sim", *SHORT))
+    """With the bus's resolution (``device.options`` of the sim driver). Without it S1's
+    trial at K_knee = 400 differs by 1.8-6.5 %: there the loop saturates and chatters
+    (B = 10·√K through the 8 Hz filter), and a 10⁻⁶ relative change of the dead band
+    alone moves the trial's cost by 3 % on device=sim; the bus's 10⁻⁴ rad steps are far
+    more than that."""
+    sim = np.array(_first_generation(cli, "sim", *SHORT, *WIRE_CLI))
     can = np.array(_first_generation(cli, "exo_h3", *SHORT))
     assert np.all(np.abs(can - sim) / sim < 0.01), (sim, can)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "known, open under issue 13: S1's trial at K_knee = 400 differs by 1.8-6.5 %. At "
-    "high stiffness the loop saturates and chatters (B = 10*sqrt(K) through the 8 Hz "
-    "filter): a 1e-6 relative change of the dead band alone moves such a trial's cost "
-    "by 3 % on device=sim, and the bus quantises angles to 1e-4 rad, so no per-trial "
-    "agreement is possible there unless the simulator quantises as the bus does."))
 def test_a_first_generation_of_a_quick_day_is_the_same_on_sim_and_can(cli: CLI) -> None:
-    sim = np.array(_first_generation(cli, "sim"))
+    sim = np.array(_first_generation(cli, "sim", *WIRE_CLI))
     can = np.array(_first_generation(cli, "exo_h3"))
     assert np.all(np.abs(can - sim) / sim < 0.01), (sim, can)
 

@@ -35,12 +35,13 @@ FIELDS = ("time_s", "angle", "reference", "tracking_error", "torque", "phase")
 def simulate(seed: int, stiffness: tuple[float, float], *, jit: bool, assisted: bool = True,
              torque_limit: float = 40.0, trained: int = 1, duration_s: float = 20.0,
              state: SimState | None = None, block: int = 100, trial_seed: int = 11,
-             ) -> tuple[SampleBlock, dict]:
+             resolution: tuple[float, float] = (0.0, 0.0)) -> tuple[SampleBlock, dict]:
     """One trial in blocks of ``block`` samples; its samples and the state after it."""
     k = np.full((2, 2), 50.0)
     k[trained] = stiffness
     sim = TrialSimulation(draw_participant(seed), TABLES, CONTROLLER, torque_limit, 100.0,
                           trained, k, assisted, duration_s, trial_seed, state or SimState(),
+                          angle_resolution=resolution[0], torque_resolution=resolution[1],
                           jit=jit)
     blocks = []
     while sim.done < sim.n:
@@ -67,6 +68,9 @@ CASES = {
     "adapted to a stiff device, uneven blocks": {
         "seed": 4, "stiffness": (350.0, 150.0), "block": 37, "trial_seed": 3,
         "state": adapted_state(draw_participant(4), np.full((2, 2), 300.0), SimState())},
+    "a bus's resolution, at 400 (half-to-even rounding in both)": {
+        "seed": 1, "stiffness": (400.0, 400.0), "resolution": (1e-4, 0.01)},
+    "a coarse resolution": {"seed": 6, "stiffness": (250.0, 100.0), "resolution": (0.01, 0.5)},
 }
 
 

@@ -14,6 +14,11 @@ committed only when a trial completes: a trial aborted part-way (an exception fr
 Options (``context.options``, from the device profile):
 
 * ``block_s`` (default 1.0): samples are delivered to ``on_block`` in blocks this long.
+* ``angle_resolution_rad``, ``torque_resolution_nm`` (default 0: exact): the steps in
+  which the simulated device measures the pose and applies the torque. A CAN bus carries
+  both in steps (the ``exo_h3`` profile: 10⁻⁴ rad and 0.01 Nm); with the same steps here
+  a trial on ``device=sim`` gives the samples of the same trial on ``device=exo_h3`` in
+  lock-step bit for bit (``tests/test_one_model.py``; docs/simulator.md).
 
 A trial's samples are simulated at once (one call of the compiled loop,
 :mod:`hilo_protocol.sim.loop`) and handed out block by block, paced at wall-clock speed
@@ -23,6 +28,7 @@ of it.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -56,10 +62,30 @@ MODEL_CHANGES = {
 }
 
 
+#: The sim driver's options and their defaults (module docstring).
+OPTIONS = {"block_s": 1.0, "angle_resolution_rad": 0.0, "torque_resolution_nm": 0.0}
+
+
 class SimulatedExoskeleton(DeviceDriver):
     """The ``sim`` driver: the virtual participant of ``context.participant_seed``."""
 
     name = "sim"
+
+    @classmethod
+    def check_profile(cls, options: dict[str, Any], limits: Any, realtime: bool,
+                      rate_hz: float = 100.0) -> None:
+        """Refuse an unknown option, or one that is not a number in its range."""
+        for key, value in options.items():
+            if key not in OPTIONS:
+                raise UserError(f"device.options.{key}: not an option of the sim driver "
+                                f"(it has {', '.join(OPTIONS)})")
+            low = 1.0 / rate_hz if key == "block_s" else 0.0
+            if (isinstance(value, bool) or not isinstance(value, int | float)
+                    or not math.isfinite(value) or value < low
+                    or (key != "block_s" and value > 1.0)):
+                bound = f">= {low:g}" if key == "block_s" else "in [0, 1]"
+                raise UserError(f"device.options.{key}: expected a number {bound}, got "
+                                f"{value!r}")
 
     def __init__(self, context: DeviceContext) -> None:
         super().__init__(context)
@@ -117,6 +143,8 @@ class SimulatedExoskeleton(DeviceDriver):
             stiffness=np.asarray(command.stiffness, dtype=float), assisted=command.assisted,
             duration_s=command.duration_s, seed=command.seed, state=self.model_state,
             ramp_s=ctx.limits.ramp_s,
+            angle_resolution=float(ctx.options.get("angle_resolution_rad", 0.0)),
+            torque_resolution=float(ctx.options.get("torque_resolution_nm", 0.0)),
         )
         block_n = max(round(float(ctx.options.get("block_s", 1.0)) * ctx.rate_hz), 1)
         start = ctx.clock.now()

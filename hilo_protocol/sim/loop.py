@@ -3,12 +3,14 @@
 The model is described in :mod:`hilo_protocol.sim.model`. Each sample ``n`` is what a
 sampled-data device does, in this order:
 
-1. **measure** the pose ``q_n``;
+1. **measure** the pose ``q_n`` (in the device's resolution, if it has one: a bus carries
+   angles in steps, e.g. the ``exo_h3`` profile's 10⁻⁴ rad);
 2. **the controller** (:mod:`hilo_protocol.controller`, inlined): ``q_ref,n`` = the closest
    point of the path (:mod:`hilo_protocol.path_tracker`, inlined), ``Δq_n`` = dead band,
    filtered backward difference, ``u_n = sat(K·Δq_n + B·Δq̇_n)``, times the safety
    envelope's start-of-trial torque ramp — or, *open loop*, ``u_n`` given by the caller
-   (the CAN firmware applies the torque the host sent);
+   (the CAN firmware applies the torque the host sent); the participant gets ``u_n`` in
+   the device's torque resolution, if it has one (the samples record ``u_n`` as commanded);
 3. **the participant** (the block marked "the participant" below: the only human terms
    of the kernel): one step of ``I·(q̈ − q̈_h) = m·k_h(φ)·(1 + (Δ/Δ_s)²)·Δ − B_h·Δ̇ + u``
    with ``u_n`` held over the period and the human's own terms implicit (backward Euler,
@@ -73,7 +75,7 @@ log = logging.getLogger(__name__)
 STATE_SIZE = 23
 #: Lengths of a leg's device and human constants (:func:`device_constants`,
 #: :func:`human_constants`) and of the whole vector.
-N_DEVICE_CONSTS = 8
+N_DEVICE_CONSTS = 10
 N_HUMAN_CONSTS = 18
 N_CONSTS = N_DEVICE_CONSTS + N_HUMAN_CONSTS
 #: Set (to anything but ``""`` or ``"0"``) to run the pure-Python kernel.
@@ -82,16 +84,21 @@ NO_JIT_ENV = "HILO_NO_JIT"
 
 def device_constants(stiffness: tuple[float, float], damping: tuple[float, float],
                      torque_limit: float, dead_band: float, cutoff_hz: float,
-                     ramp_s: float, rate: float) -> list[float]:
+                     ramp_s: float, rate: float, angle_resolution: float = 0.0,
+                     torque_resolution: float = 0.0) -> list[float]:
     """The controller's constants for one leg (:data:`N_DEVICE_CONSTS` floats).
 
     ``stiffness`` and ``damping`` are the leg's (hip, knee) gains applied (0 when
     unassisted; also what the participant feels), ``ramp_s`` the envelope's torque ramp at
-    the trial's start (0: none), ``rate`` the sample rate in Hz.
+    the trial's start (0: none), ``rate`` the sample rate in Hz. ``angle_resolution``
+    [rad] and ``torque_resolution`` [Nm] are the steps in which the device measures the
+    pose and applies the torque (0: exact), as a bus carries them: the value rounded to a
+    whole number of steps, half to even, then times the step (a DBC signal's
+    ``round(x / scale) * scale``).
     """
     return [float(stiffness[0]), float(stiffness[1]), float(damping[0]), float(damping[1]),
             float(torque_limit), float(dead_band), error_rate_gain(cutoff_hz, rate),
-            float(ramp_s)]
+            float(ramp_s), float(angle_resolution), float(torque_resolution)]
 
 
 def human_constants(p: Participant, rate: float) -> list[float]:
@@ -154,25 +161,27 @@ def advance_legs_python(path: Any, chunks: Any, ints: Any, consts: Any, drive: A
         rdb = c[5]
         alpha = c[6]
         ramp_s = c[7]
+        ares = c[8]
+        tres = c[9]
         # ... and the participant
-        dt = c[8]
-        rate = c[9]
-        bhw0 = c[10]
-        bhw1 = c[11]
-        ia0 = c[12]
-        ia1 = c[13]
-        ist2 = c[14]
-        gm = c[15]
-        am = c[16]
-        gmax = c[17]
-        gtor0 = c[18]
-        gtor1 = c[19]
-        kc0 = c[20]
-        kc1 = c[21]
-        ic0 = c[22]
-        ic1 = c[23]
-        ag = c[24]
-        af = c[25]
+        dt = c[10]
+        rate = c[11]
+        bhw0 = c[12]
+        bhw1 = c[13]
+        ia0 = c[14]
+        ia1 = c[15]
+        ist2 = c[16]
+        gm = c[17]
+        am = c[18]
+        gmax = c[19]
+        gtor0 = c[20]
+        gtor1 = c[21]
+        kc0 = c[22]
+        kc1 = c[23]
+        ic0 = c[24]
+        ic1 = c[25]
+        ag = c[26]
+        af = c[27]
         d = drive[leg]
         qe0s = d[0]
         qe1s = d[1]
@@ -220,6 +229,13 @@ def advance_legs_python(path: Any, chunks: Any, ints: Any, consts: Any, drive: A
         nb = lb[bi]
         for n in range(n0, n1):
             if closed:
+                # -- the measurement: the pose in the device's resolution ----------------
+                if ares > 0.0:
+                    m0 = round(q0 / ares) * ares
+                    m1 = round(q1 / ares) * ares
+                else:
+                    m0 = q0
+                    m1 = q1
                 # -- the tracker: closest point of the path (hilo_protocol.path_tracker) --
                 # the previous sample's chunk first (only the order of the search: the
                 # answer is the same), then every chunk whose bounding circle is not
@@ -237,8 +253,8 @@ def advance_legs_python(path: Any, chunks: Any, ints: Any, consts: Any, drive: A
                         ch = k - 1
                         if ch == bc:
                             continue
-                        ex = q0 - cx[ch]
-                        ey = q1 - cy[ch]
+                        ex = m0 - cx[ch]
+                        ey = m1 - cy[ch]
                         lim2 = sb + cr[ch]
                         if ex * ex + ey * ey > lim2 * lim2:
                             continue
@@ -246,15 +262,15 @@ def advance_legs_python(path: Any, chunks: Any, ints: Any, consts: Any, drive: A
                     if h1 > size:
                         h1 = size
                     for h in range(ch * cs, h1):
-                        t = ((q0 - px[h]) * sx[h] + (q1 - py[h]) * sy[h]) * inv[h]
+                        t = ((m0 - px[h]) * sx[h] + (m1 - py[h]) * sy[h]) * inv[h]
                         if t < 0.0:
                             t = 0.0
                         elif t > 1.0:
                             t = 1.0
                         rx = px[h] + t * sx[h]
                         ry = py[h] + t * sy[h]
-                        ex = q0 - rx
-                        ey = q1 - ry
+                        ex = m0 - rx
+                        ey = m1 - ry
                         dj = ex * ex + ey * ey
                         if dj < best or (dj == best and h < bh):
                             best = dj
@@ -264,14 +280,14 @@ def advance_legs_python(path: Any, chunks: Any, ints: Any, consts: Any, drive: A
                     sb = sqrt(best)
                 pc = bh // cs
                 # -- the controller (hilo_protocol.controller) --------------------------
-                e = r0 - q0
+                e = r0 - m0
                 if e > rdb:
                     d0 = e - rdb
                 elif e < -rdb:
                     d0 = e + rdb
                 else:
                     d0 = 0.0
-                e = r1 - q1
+                e = r1 - m1
                 if e > rdb:
                     d1 = e - rdb
                 elif e < -rdb:
@@ -305,6 +321,14 @@ def advance_legs_python(path: Any, chunks: Any, ints: Any, consts: Any, drive: A
                 elapsed += dt
                 u0 = u0 * scale
                 u1 = u1 * scale
+                o_q0[n] = m0
+                o_q1[n] = m1
+                o_u0[n] = u0
+                o_u1[n] = u1
+                # the torque applied: the command in the device's resolution
+                if tres > 0.0:
+                    u0 = round(u0 / tres) * tres
+                    u1 = round(u1 / tres) * tres
             else:
                 # open loop: the torque the caller applies
                 r0 = 0.0
@@ -313,14 +337,14 @@ def advance_legs_python(path: Any, chunks: Any, ints: Any, consts: Any, drive: A
                 d1 = 0.0
                 u0 = tin0[n - n0]
                 u1 = tin1[n - n0]
-            o_q0[n] = q0
-            o_q1[n] = q1
+                o_q0[n] = q0
+                o_q1[n] = q1
+                o_u0[n] = u0
+                o_u1[n] = u1
             o_r0[n] = r0
             o_r1[n] = r1
             o_d0[n] = d0
             o_d1[n] = d1
-            o_u0[n] = u0
-            o_u1[n] = u1
             # -- the participant: one period with u held -----------------------------------
             # the intention at the next sample (guided part of the mismatch removed);
             # predictor: the pose moves as intended plus the last velocity deviation

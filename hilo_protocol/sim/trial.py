@@ -57,13 +57,17 @@ class TrialSimulation:
                  controller: ControllerSettings | None, torque_limit: float, rate_hz: float,
                  trained_index: int, stiffness: np.ndarray, assisted: bool,
                  duration_s: float, seed: int, state: SimState, *, ramp_s: float = 0.0,
+                 angle_resolution: float = 0.0, torque_resolution: float = 0.0,
                  jit: bool | None = None) -> None:
         """Prepare the trial; ``jit=False`` runs the pure-Python kernel (None: the
         default, compiled unless ``HILO_NO_JIT`` is set).
 
         ``controller`` None allows only the open loop (``stiffness`` is then what the
         participant feels the device to be); ``ramp_s`` is the safety envelope's torque
-        ramp at the trial's start (closed loop).
+        ramp at the trial's start (closed loop). Closed loop, the controller sees the pose
+        in steps of ``angle_resolution`` [rad] and the participant gets its torque in
+        steps of ``torque_resolution`` [Nm] (0: exact; :func:`~hilo_protocol.sim.loop.
+        device_constants`); the samples record the measured pose and the commanded torque.
         """
         p = participant
         self.jit = loop.jit_enabled() if jit is None else bool(jit)
@@ -166,7 +170,8 @@ class TrialSimulation:
         self.consts = np.array([
             loop.device_constants((float(self.stiffness[leg, 0]), float(self.stiffness[leg, 1])),
                                   (float(self.damping[leg, 0]), float(self.damping[leg, 1])),
-                                  self.limit, self.dead_band, cutoff, ramp_s, self.rate)
+                                  self.limit, self.dead_band, cutoff, ramp_s, self.rate,
+                                  angle_resolution, torque_resolution)
             + human for leg in (0, 1)], dtype=np.float64)
         self.ints = loop.path_ints(tables.tracker, closed_loop=True)
         self.ints_open = loop.path_ints(tables.tracker, closed_loop=False)
