@@ -405,3 +405,20 @@ def test_a_re_arm_is_not_answered_by_a_heartbeat_from_before_the_stop(isolated: 
         assert not driver.faulted
     finally:
         driver.close()
+
+
+def test_a_re_arm_the_device_does_not_answer_says_so() -> None:
+    """A device fallen silent (its firmware's thread gone, the cable out): the re-arm is
+    refused naming the missing heartbeat, not "still reports 'enabled'"."""
+    from hilo_protocol.drivers.can.options import FirmwareFaults
+    from hilo_protocol.errors import DeviceFault
+    driver = CanExoskeleton(can_context(realtime=True, patient=True))
+    try:
+        assert driver.firmware is not None
+        driver.firmware.set_faults(FirmwareFaults(silent_after_s=0.0))
+        driver.safety.trip(Fault(FaultKind.driver_error, "a test"))
+        with pytest.raises(DeviceFault, match="did not answer the re-arm: no DeviceHeartbeat"):
+            driver.arm()
+        assert driver.faulted
+    finally:
+        driver.close()

@@ -309,6 +309,13 @@ class ScriptedFirmware(SimulatedFirmware):
 
     script: tuple[np.ndarray, np.ndarray] | None = None
 
+    def _tick(self) -> None:
+        # the velocity is the change from the scripted angle, which may be ±1e308: an
+        # overflow there (an error under the suite's warning filter) would crash the
+        # firmware's thread — and the next re-arm, unanswered, fails (a CI run)
+        with np.errstate(over="ignore", invalid="ignore"):
+            super()._tick()
+
     def _send_states(self) -> None:
         if self.script is not None:
             self.angle, self.velocity = self.script

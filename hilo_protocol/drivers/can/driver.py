@@ -370,6 +370,10 @@ class CanExoskeleton(DeviceDriver):
                     "disabled", "enabled"):
                 return
             time.sleep(0.005)
+        if self.loop.device_state_at <= sent:
+            raise DeviceFault(f"the device did not answer the re-arm: no {hb.message.name} "
+                              f"({hb.frame_ids[0]:#x}) within {wait_s:g} s — check power and "
+                              "cabling")
         raise DeviceFault(f"the device still reports {self.loop.device_state!r} after the "
                           "re-arm (is its emergency-stop button released?)")
 
