@@ -12,6 +12,7 @@ import logging
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 from typing import Any
 
@@ -204,3 +205,32 @@ def test_a_broken_console_in_a_real_process_is_not_a_device_fault(cli: CLI, hook
                                                                      "KeyError")
     recording = next((folder / "recordings").glob("*.mcap"))
     assert Recording(recording).complete  # the recorder went on beside it
+
+
+def test_a_feedback_ticker_that_fails_is_journaled_and_the_day_completes(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The page's frames are built on the feedback server's ticker thread: its failure
+    reaches the journal as ``observer_failed`` (from the engine's thread, at the page's
+    next event), once; the page is detached and the day completes."""
+    from hilo_protocol.web import FeedbackState, feedback_for
+
+    def broken(self: FeedbackState, now: float | None = None) -> dict[str, Any]:
+        raise ZeroDivisionError("the score of nothing")
+
+    monkeypatch.setattr(FeedbackState, "frame", broken)
+    app = app_for(tmp_path, "day=1", "record=false", "feedback.enabled=true",
+                  "feedback.port=0")
+    with feedback_for(app) as observers:
+        deadline = time.monotonic() + 60  # the ticker's first frame comes at once
+        while observers[0]._ticker_failure is None:  # type: ignore[attr-defined]
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        code = run_session(app, observers=observers)
+    assert code == 0
+    events = journal_of(tmp_path)
+    failed = [e for e in events if e["event"] == "observer_failed"]
+    assert len(failed) == 1, failed
+    assert failed[0]["observer"] == "feedback page" and failed[0]["error"] == "TickerFailed"
+    assert "ZeroDivisionError: the score of nothing" in failed[0]["message"]
+    assert not failed[0]["critical"]
+    assert [e["event"] for e in events][-2:] == ["day_completed", "session_ended"]

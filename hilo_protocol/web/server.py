@@ -311,9 +311,11 @@ class FeedbackServer:
             due = max(due + period, now)  # never burst to catch up
             try:
                 self.tick(now)
-            except Exception:  # the page must never take the session down
+            except Exception as exc:  # the page must never take the session down
                 if not failed:
                     log.exception("feedback page: cannot build a frame (the session goes on)")
+                    # journaled as observer_failed from the engine's thread (its next event)
+                    self.state.ticker_failed(exc)
                 failed = True
 
     def tick(self, now: float | None = None) -> dict[str, Any]:

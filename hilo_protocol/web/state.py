@@ -107,11 +107,18 @@ class _Block:
     span: float  # seconds it covers
 
 
+class TickerFailed(RuntimeError):
+    """The feedback server's ticker could not build a frame (its error in the message)."""
+
+
 class FeedbackState:
     """The page's model of one session (an :class:`~hilo_protocol.engine.Observer`).
 
     ``on_event`` and ``on_samples`` run on the engine's thread and only append to the
     inbox; :meth:`frame` runs on the feedback server's ticker thread (one thread only).
+    A ticker that failed (:meth:`ticker_failed`) makes the next ``on_event`` or
+    ``on_samples`` raise :class:`TickerFailed`, on the engine's thread: the page is then
+    detached and its failure journaled as ``observer_failed``, as for any observer.
     """
 
     #: The name an ``observer_failed`` event gives it.
@@ -143,15 +150,32 @@ class FeedbackState:
         #: A line logged when the session starts (the page's address, for the operator).
         self.announce: str | None = None
         self.url: str | None = None  # the page's address, once its server is up
+        #: The ticker's first failure, not yet reported to the engine's thread.
+        self._ticker_failure: BaseException | None = None
+        self._ticker_reported = False
 
     # -- observer (engine thread): append and return -----------------------------------
     def on_event(self, event: Event) -> None:
         """Queue a journaled event for the ticker."""
+        self._raise_ticker_failure()
         self._inbox.append(("event", time.monotonic(), event, None))
 
     def on_samples(self, step: Step, block: SampleBlock) -> None:
         """Queue a block of samples for the ticker."""
+        self._raise_ticker_failure()
         self._inbox.append(("samples", time.monotonic(), step, block))
+
+    def ticker_failed(self, error: BaseException) -> None:
+        """The ticker's thread could not build a frame (the first failure is kept)."""
+        if self._ticker_failure is None:
+            self._ticker_failure = error
+
+    def _raise_ticker_failure(self) -> None:
+        error = self._ticker_failure
+        if error is not None and not self._ticker_reported:
+            self._ticker_reported = True
+            raise TickerFailed(f"the page's ticker cannot build a frame "
+                               f"({type(error).__name__}: {error})") from error
 
     # -- the page's data (ticker thread) -------------------------------------------------
     def path_message(self) -> dict[str, Any]:
