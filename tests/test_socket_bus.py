@@ -2,8 +2,8 @@
 
 Like a CAN bus, it does not tell a node the other is gone; but the frames a node sent
 before it closed must all still reach the other, in order, even after a send of the other
-found it closed — the host's last frame is its safe state (a failed CI run: the firmware's
-heartbeat hit the closed end and the disable waiting behind it was never read).
+found it closed, or a reset was reported first — the host's last frame is its safe state
+(CI runs: the disable waiting behind a reset was never read).
 """
 
 from __future__ import annotations
@@ -37,6 +37,25 @@ def test_the_frames_sent_before_a_close_are_read_after_a_failed_send() -> None:
     assert [m.arbitration_id for m in got if m is not None] == [0x100, 0x101, 0x102]
     assert device.recv(0.5) is None and device.drained
     assert device.recv(0.01) is None  # silent from then on
+    device.shutdown()
+
+
+def test_the_frames_sent_before_a_reset_are_read() -> None:
+    """The host closes with frames of the device's unread (its loop had stopped reading):
+    Linux reports a reset to the device first, and only then the host's last frames —
+    which must be read, not taken for the end (CI: the firmware missed the disable)."""
+    host, device = pair()
+    device.send(frame(0x181))  # a joint state the host never reads
+    for i in range(3):
+        host.send(frame(0x200 + i))
+    host.shutdown()
+    got = []
+    for _ in range(5):
+        message = device.recv(0.5)
+        if message is not None:
+            got.append(message.arbitration_id)
+    assert got == [0x200, 0x201, 0x202]
+    assert device.drained and device.peer_closed
     device.shutdown()
 
 

@@ -100,7 +100,17 @@ class SocketBus(can.BusABC):
             packet = self.sock.recv(FRAME.size)
         except BlockingIOError:
             return None, False
-        except (ConnectionResetError, OSError):
+        except ConnectionResetError:
+            # The other end closed with frames of ours unread. Linux reports that once,
+            # *before* the frames it had sent us (its last safe state): they follow.
+            self.unreachable = True
+            try:
+                packet = self.sock.recv(FRAME.size)
+            except BlockingIOError:
+                return None, False
+            except OSError:
+                packet = b""
+        except OSError:
             packet = b""
         if not packet:
             self.drained = True
