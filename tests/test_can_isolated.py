@@ -242,7 +242,12 @@ def test_killing_the_loops_process_is_a_fault_the_device_meets_and_the_day_resum
         state = driver.state()
     finally:
         driver.close()
-    again = IsolatedCan(can_context(realtime=True, patient=True))  # the rerun
+    # the rerun: what is tested is that it runs, not how fast — under CI's saturation a
+    # 1 s gap in the commands once tripped the firmware's (patient) command timeout
+    again = IsolatedCan(can_context(
+        realtime=True, patient=True, heartbeat_timeout_s=10.0,
+        limit_overrides={"state_timeout_s": 10.0, "loop_timeout_s": 2.0},
+        simulated_firmware={"command_timeout_s": 5.0, "host_heartbeat_timeout_s": 10.0}))
     try:
         again.start_day(1, state)
         assert again.run_trial(command(0.5)).completed
