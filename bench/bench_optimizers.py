@@ -34,7 +34,7 @@ from typing import Any
 
 from hilo_protocol.config.load import load_yaml
 from hilo_protocol.config.schema import ProtocolConfig
-from hilo_protocol.engine.plan import compile_day
+from hilo_protocol.day_plan import compile_day
 from hilo_protocol.resources import protocols_dir
 
 OPTIMIZERS = ("paper", "pycma", "pycma_noise", "tpe", "surrogate")

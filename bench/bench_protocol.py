@@ -1,7 +1,7 @@
 """Speed of the paper's two-day protocol against its real duration (the 2000× goal).
 
 The protocol is ``protocol=paper`` for one simulated participant (``+participant=S1``):
-day 1 then day 2, every trial and break of :func:`hilo_protocol.engine.plan.compile_day`
+day 1 then day 2, every trial and break of :func:`hilo_protocol.day_plan.compile_day`
 (≈ 950 000 samples at 100 Hz). Its real duration is the sum of the plan's step durations
 (trials and breaks); a speed-up is that real duration over a wall time. Each run in a
 fresh data folder; ``--runs`` alternated runs of every way (default 5), reported as
@@ -52,9 +52,9 @@ from hydra import compose, initialize_config_dir
 
 from hilo_protocol.config.load import register_shipped_groups, validate
 from hilo_protocol.config.schema import AppConfig
+from hilo_protocol.day_plan import compile_day
 from hilo_protocol.drivers.base import DeviceDriver
 from hilo_protocol.engine import session
-from hilo_protocol.engine.plan import compile_day
 from hilo_protocol.resources import conf_dir
 
 PARTICIPANT = "S1"

@@ -17,8 +17,8 @@ from rich.table import Table
 from rich.text import Text
 
 from hilo_protocol.config.schema import AppConfig
+from hilo_protocol.day_plan import Step
 from hilo_protocol.engine.engine import step_prompt
-from hilo_protocol.engine.plan import Step
 from hilo_protocol.engine.session import (
     Prepared,
     describe_resume,

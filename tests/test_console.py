@@ -31,9 +31,9 @@ from hilo_protocol.config.load import register_shipped_groups, validate
 from hilo_protocol.console import LiveConsole, day_summary
 from hilo_protocol.console.control import KeyOperator
 from hilo_protocol.console.state import SessionView
+from hilo_protocol.day_plan import compile_day
 from hilo_protocol.drivers.base import SampleBlock
 from hilo_protocol.engine.operator import Command, QueueOperator
-from hilo_protocol.engine.plan import compile_day
 from hilo_protocol.engine.session import prepare, run_session
 from hilo_protocol.errors import EXIT_INTERRUPTED
 from hilo_protocol.planview import plan_lines

@@ -604,7 +604,7 @@ def test_columns_stay_put_as_values_change(screens_80: dict) -> None:
 
 def test_a_resumed_day_shows_the_earlier_sessions_warnings(tmp_path: Path) -> None:
     from hilo_protocol.console import LiveConsole
-    from hilo_protocol.engine.plan import compile_day
+    from hilo_protocol.day_plan import compile_day
     from tests.test_console import render
 
     app = _console_app(tmp_path)
@@ -652,7 +652,7 @@ def _trial_frame(path: dict, title: str) -> dict:
 
 @pytest.mark.parametrize("size", [(1280, 800), (1920, 1080)])
 def test_the_feedback_page_at_lab_screen_sizes(tmp_path: Path, size: tuple[int, int]) -> None:
-    from hilo_protocol.engine.plan import compile_day
+    from hilo_protocol.day_plan import compile_day
     from hilo_protocol.engine.session import prepare
     from hilo_protocol.web import FeedbackServer, FeedbackState
     from tests.test_console import app_for

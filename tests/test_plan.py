@@ -1,7 +1,7 @@
 """The protocol compiles to a plan with stable ids, durations and a seeded order."""
 
 from hilo_protocol.config.schema import Condition, ProtocolConfig
-from hilo_protocol.engine.plan import StepKind, compile_day, first_generation
+from hilo_protocol.day_plan import StepKind, compile_day, first_generation
 
 
 def paper() -> ProtocolConfig:

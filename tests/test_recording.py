@@ -23,9 +23,8 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from hilo_protocol.config.schema import CostLegs, Phase
 from hilo_protocol.cost import CostWeights
+from hilo_protocol.day_plan import DayPlan, Step, StepKind
 from hilo_protocol.drivers.base import SampleBlock
-from hilo_protocol.engine.plan import DayPlan, Step, StepKind
-from hilo_protocol.engine.trial import score_trial
 from hilo_protocol.recording import (
     SAMPLE_COLUMNS,
     Recorder,
@@ -40,6 +39,7 @@ from hilo_protocol.recording import (
     recording_path,
 )
 from hilo_protocol.recording.schemas import RECORDED_TOPICS
+from hilo_protocol.scoring import score_trial
 from hilo_protocol.storage.folder import ParticipantFolder
 
 REPO = Path(__file__).resolve().parents[1]

@@ -20,8 +20,8 @@ from typing import Any, cast
 import numpy as np
 
 from hilo_protocol.config.schema import AppConfig, Phase
+from hilo_protocol.day_plan import DayPlan, Step, compile_day
 from hilo_protocol.drivers.base import LEGS, SampleBlock
-from hilo_protocol.engine.plan import DayPlan, Step, compile_day
 from hilo_protocol.engine.progress import Progress, progress_from_events
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event

@@ -21,14 +21,14 @@ import numpy as np
 from hilo_protocol.clock import Clock, SimulatedClock
 from hilo_protocol.config.schema import AppConfig, Phase, PromptPoint
 from hilo_protocol.cost import CostWeights
+from hilo_protocol.day_plan import DayPlan, Step
 from hilo_protocol.drivers.base import LEGS, DeviceDriver, SampleBlock, TrialCommand
 from hilo_protocol.engine.observers import Observer, ObserverFailure, Observers, Subscriber
 from hilo_protocol.engine.operator import AutoOperator, Command, Operator
-from hilo_protocol.engine.plan import DayPlan, Step
 from hilo_protocol.engine.progress import Progress, progress_from_events
-from hilo_protocol.engine.trial import condition_stiffness, leg_stiffness, score_trial
 from hilo_protocol.errors import DeviceFault, SessionInterrupted, TrialRejected
 from hilo_protocol.optimizer import Optimizer
+from hilo_protocol.scoring import condition_stiffness, leg_stiffness, score_trial
 from hilo_protocol.seeds import derive_seed
 from hilo_protocol.storage.crash import crashpoint
 from hilo_protocol.storage.events import EventName

@@ -30,6 +30,7 @@ from hilo_protocol.clock import Clock, SimulatedClock, WallClock
 from hilo_protocol.config.build import build_controller, build_cost_weights, build_reference_path
 from hilo_protocol.config.path_file import PathFile, journaled_path_file, pin_path_file
 from hilo_protocol.config.schema import AppConfig
+from hilo_protocol.day_plan import DayPlan, compile_day
 from hilo_protocol.drivers import create_driver, driver_class
 from hilo_protocol.drivers.base import DeviceContext, DeviceDriver, DeviceLimits
 from hilo_protocol.engine.drift import diff_settings, optimisation_settings
@@ -42,7 +43,6 @@ from hilo_protocol.engine.optimizer_state import (
     restore_optimizer,
     save_snapshot,
 )
-from hilo_protocol.engine.plan import DayPlan, compile_day
 from hilo_protocol.engine.progress import Progress, progress_from_events
 from hilo_protocol.engine.trials_table import render_trials_csv, write_trials_csv
 from hilo_protocol.errors import (

@@ -29,9 +29,9 @@ from mcap.summary import Summary
 from hilo_protocol.config.schema import CostLegs
 from hilo_protocol.cost import CostWeights, Normalisation, TrialCost
 from hilo_protocol.drivers.base import LEGS, SampleBlock
-from hilo_protocol.engine.trial import score_trial
 from hilo_protocol.recording import joint_sample
 from hilo_protocol.recording.schemas import QUANTITIES, SAMPLE_COLUMNS, Topic, joint_columns
+from hilo_protocol.scoring import score_trial
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.folder import ParticipantFolder
 
