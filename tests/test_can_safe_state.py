@@ -422,3 +422,24 @@ def test_a_re_arm_the_device_does_not_answer_says_so() -> None:
         assert driver.faulted
     finally:
         driver.close()
+
+
+def test_a_gap_past_the_trials_end_counts_lost_ticks_up_to_its_end() -> None:
+    """A device (or host) stalled for 1.2 s of a 1 s trial: the states jump from sample 10
+    to 131. The trial ends; its ticks are 11 samples and 89 lost — not 121 (CI, under
+    saturation: 11 + 121 ≠ 100)."""
+    from hilo_protocol.drivers.can.layout import JointState
+
+    run = TrialRun(100, None, 0, 100.0, 256)  # type: ignore[arg-type]
+
+    def frames(counter: int) -> None:
+        for joint in range(4):
+            tick = run.accept(JointState(joint, 0.0, 0.0, 0.0, counter, True, False, False), 0.0)
+            if tick is not None and tick.index < run.n:  # as HostLoop.process does
+                run.record(tick, *(np.zeros((2, 2)),) * 4, 0.0, 0.0)
+
+    for c in range(11):
+        frames(c)
+    frames(131)
+    frames(132)  # closes the tick of 131, past the end: not a sample
+    assert run.counts["ticks"] == 11 and run.counts["lost_ticks"] == 89

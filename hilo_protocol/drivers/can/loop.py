@@ -8,8 +8,9 @@ tick, runs the path controller and sends one torque command per joint. It is not
 a ``loop_crashed`` fault, and the watchdog of the base driver catches a stall or a
 thread that ended.
 
-Accounting per trial (journaled): ``ticks`` processed, ``lost_ticks`` (counter gaps),
-``incomplete_ticks`` (a joint's frame missing at the deadline, its last value used),
+Accounting per trial (journaled): ``ticks`` processed, ``lost_ticks`` (counter gaps,
+within the trial), ``incomplete_ticks`` (a joint's frame missing at the deadline, its last
+value used),
 ``late_frames`` (arrived after their tick was processed), ``duplicate_frames``,
 ``missed_deadlines`` (commands sent later than one period after the tick's first frame),
 ``period_ms`` and ``jitter_ms`` (tick intervals and their distance from the period),
@@ -169,8 +170,9 @@ class TrialRun:
         return (base + 1) % self.modulus
 
     def _open(self, counter: int, state: JointState, now: float, index: int) -> None:
-        if self.last_counter is not None:
-            self.counts["lost_ticks"] += max(index - self.last_index - 1, 0)
+        if self.last_counter is not None:  # lost: the trial's ticks skipped over (a gap
+            # that runs past the trial's end counts up to its end only)
+            self.counts["lost_ticks"] += max(min(index, self.n) - self.last_index - 1, 0)
         self.open = Tick(counter, index, now, now, {state.joint: state}, self.frame_stamp)
 
     def close(self) -> Tick:
