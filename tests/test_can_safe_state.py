@@ -443,3 +443,21 @@ def test_a_gap_past_the_trials_end_counts_lost_ticks_up_to_its_end() -> None:
     frames(131)
     frames(132)  # closes the tick of 131, past the end: not a sample
     assert run.counts["ticks"] == 11 and run.counts["lost_ticks"] == 89
+
+
+def test_without_an_emergency_stop_message_a_re_arm_waits_for_no_report(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """A profile with a device heartbeat but no EmergencyStop message sends the device no
+    stop: the re-arm has no report of it to wait for (it would wait its whole timeout,
+    then warn)."""
+    driver = CanExoskeleton(can_context(realtime=True, patient=True,
+                                        messages={"emergency_stop": None}))
+    try:
+        assert driver.layout.frame("emergency_stop") is None
+        driver.emergency_stop("the operator's button")
+        with caplog.at_level("WARNING", logger="hilo_protocol.drivers.can.driver"):
+            driver.arm()
+        assert not [r for r in caplog.records if "did not report" in r.getMessage()]
+        assert driver.run_trial(command(0.5)).completed
+    finally:
+        driver.close()

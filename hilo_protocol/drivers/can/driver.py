@@ -339,9 +339,11 @@ class CanExoskeleton(DeviceDriver):
         if run is not None:
             run.finish(False)
         if fault.kind == FaultKind.emergency_stop and fault.source != "device":
-            self._estop_sent_at = time.perf_counter()
-            self.send_frame(self.layout.frame("emergency_stop",
-                                              source=0.0 if fault.source == "operator" else 2.0))
+            stop = self.layout.frame("emergency_stop",
+                                     source=0.0 if fault.source == "operator" else 2.0)
+            if stop is not None:  # a profile without the message has no stop to hear of
+                self._estop_sent_at = time.perf_counter()
+                self.send_frame(stop)
 
     def _arm(self) -> None:
         """Clear the device's fault and wait until its heartbeat no longer reports one.

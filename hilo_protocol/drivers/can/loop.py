@@ -10,8 +10,7 @@ thread that ended.
 
 Accounting per trial (journaled): ``ticks`` processed, ``lost_ticks`` (counter gaps,
 within the trial), ``incomplete_ticks`` (a joint's frame missing at the deadline, its last
-value used),
-``late_frames`` (arrived after their tick was processed), ``duplicate_frames``,
+value used), ``late_frames`` (arrived after their tick was processed), ``duplicate_frames``,
 ``missed_deadlines`` (commands sent later than one period after the tick's first frame),
 ``period_ms`` and ``jitter_ms`` (tick intervals and their distance from the period),
 ``resyncs`` (lock-step: a period asked for again when the device did not answer in full),
