@@ -31,8 +31,9 @@ import numpy as np
 from hilo_protocol.clock import SimulatedClock
 from hilo_protocol.config.schema import ProtocolConfig
 from hilo_protocol.controller import ControllerSettings
+from hilo_protocol.core_types import SampleBlock, TrialCommand
 from hilo_protocol.day_plan import DayPlan, Step, compile_day
-from hilo_protocol.drivers.base import DeviceContext, DeviceLimits, SampleBlock, TrialCommand
+from hilo_protocol.device_context import DeviceContext, DeviceLimits
 from hilo_protocol.recording import Recorder, joint_sample
 from hilo_protocol.recording.bulk import BulkWriter
 from hilo_protocol.reference_path import ReferencePath, path_from_fourier

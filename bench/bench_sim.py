@@ -27,7 +27,8 @@ import numpy as np
 
 from hilo_protocol.clock import SimulatedClock
 from hilo_protocol.controller import ControllerSettings
-from hilo_protocol.drivers.base import DeviceContext, DeviceLimits, TrialCommand
+from hilo_protocol.core_types import TrialCommand
+from hilo_protocol.device_context import DeviceContext, DeviceLimits
 from hilo_protocol.drivers.sim import SimulatedExoskeleton
 from hilo_protocol.reference_path import NORMATIVE_FOURIER, path_from_fourier
 from hilo_protocol.sim import PathTables, SimState, TrialSimulation, draw_participant, loop

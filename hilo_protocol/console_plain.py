@@ -11,8 +11,8 @@ import logging
 import sys
 import time
 
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.day_plan import Step
-from hilo_protocol.drivers.base import SampleBlock
 from hilo_protocol.engine.operator import AutoOperator
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from hilo_protocol.config.schema import Condition, CostLegs
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.cost import CostWeights, TrialCost, kept_samples, trial_cost
-from hilo_protocol.drivers.base import SampleBlock
 
 
 def leg_stiffness(trained: tuple[float, float] | list[float], untrained: float,

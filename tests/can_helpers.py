@@ -20,7 +20,8 @@ from omegaconf import OmegaConf
 from hilo_protocol.clock import SimulatedClock, WallClock
 from hilo_protocol.config.schema import DeviceLimitsConfig
 from hilo_protocol.controller import ControllerSettings
-from hilo_protocol.drivers.base import DeviceContext, DeviceLimits, TrialCommand
+from hilo_protocol.core_types import TrialCommand
+from hilo_protocol.device_context import DeviceContext, DeviceLimits
 from hilo_protocol.reference_path import NORMATIVE_FOURIER, path_from_fourier
 from hilo_protocol.resources import devices_dir
 

@@ -7,13 +7,8 @@ from typing import Any
 import numpy as np
 
 from hilo_protocol.controller import damping
-from hilo_protocol.drivers.base import (
-    BlockCallback,
-    DeviceDriver,
-    SampleBlock,
-    TrialCommand,
-    TrialResult,
-)
+from hilo_protocol.core_types import BlockCallback, SampleBlock, TrialCommand, TrialResult
+from hilo_protocol.drivers.base import DeviceDriver
 
 
 class FakeExoskeleton(DeviceDriver):

@@ -22,7 +22,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from hilo_protocol.config.load import register_shipped_groups, validate
-from hilo_protocol.drivers.base import SampleBlock
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.drivers.can.driver import CanExoskeleton
 from hilo_protocol.drivers.can.firmware import COMMAND_TIMEOUT, HOST_HEARTBEAT_TIMEOUT
 from hilo_protocol.drivers.can.isolated import IsolatedCan
@@ -187,6 +187,7 @@ class StopAtOnce(AutoOperator):
         return Command.stop
 
 
+@pytest.mark.alone
 @pytest.mark.slow  # under a saturating load it fails about 1 run in 7, patient timeouts
 # or not: the journal then holds no realtime_refused, and the driver logged no refusal
 # (its loop, refused real time, stalled > 0.5 s): not understood yet
@@ -321,6 +322,7 @@ SHORT_REALTIME = ["+participant=S1", "device=exo_h3", "realtime=true", "protocol
                     for k in ("trial_s=3", "discard_s=1"))]
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 def test_a_session_whose_loop_process_is_killed_stops_safely_and_resumes(cli: CLI) -> None:
     proc = cli.popen(*SHORT_REALTIME)

@@ -31,8 +31,8 @@ from hilo_protocol.config.load import register_shipped_groups, validate
 from hilo_protocol.console import LiveConsole, day_summary
 from hilo_protocol.console.control import KeyOperator
 from hilo_protocol.console.state import SessionView
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.day_plan import compile_day
-from hilo_protocol.drivers.base import SampleBlock
 from hilo_protocol.engine.operator import Command, QueueOperator
 from hilo_protocol.engine.session import prepare, run_session
 from hilo_protocol.errors import EXIT_INTERRUPTED
@@ -522,6 +522,7 @@ def journal_of(cli: CLI) -> list[dict[str, Any]]:
     return read_journal(cli.participant("S1", "quick") / "journal.jsonl").events
 
 
+@pytest.mark.slow
 def test_keys_pause_skip_and_stop_safely_then_a_rerun_resumes(cli: CLI) -> None:
     term = Terminal(hilo(*SHORT, "realtime=true"), cli)
     try:

@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 
 from hilo_protocol import drivers
-from hilo_protocol.drivers.base import SampleBlock
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.engine.observers import ObserverFailure, Observers, Subscriber
 from hilo_protocol.engine.session import run_session
 from hilo_protocol.errors import EXIT_STORAGE_ERROR, StorageError

@@ -22,9 +22,9 @@ from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from hilo_protocol.config.schema import CostLegs, Phase
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.cost import CostWeights
 from hilo_protocol.day_plan import DayPlan, Step, StepKind
-from hilo_protocol.drivers.base import SampleBlock
 from hilo_protocol.recording import (
     SAMPLE_COLUMNS,
     Recorder,

@@ -20,13 +20,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hilo_protocol.config.schema import DeviceLimitsConfig
-from hilo_protocol.drivers.base import (
-    BlockCallback,
-    DeviceLimits,
-    SampleBlock,
-    TrialCommand,
-    TrialResult,
-)
+from hilo_protocol.core_types import BlockCallback, SampleBlock, TrialCommand, TrialResult
+from hilo_protocol.device_context import DeviceLimits
 from hilo_protocol.drivers.can import driver as can_driver
 from hilo_protocol.drivers.can.driver import CanExoskeleton
 from hilo_protocol.drivers.can.firmware import SimulatedFirmware

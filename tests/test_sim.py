@@ -13,8 +13,9 @@ import pytest
 
 from hilo_protocol.clock import SimulatedClock
 from hilo_protocol.controller import ControllerSettings
+from hilo_protocol.core_types import SampleBlock, TrialCommand
 from hilo_protocol.cost import CostWeights, Normalisation, kept_samples, trial_cost
-from hilo_protocol.drivers.base import DeviceContext, DeviceLimits, SampleBlock, TrialCommand
+from hilo_protocol.device_context import DeviceContext, DeviceLimits
 from hilo_protocol.drivers.sim import SimulatedExoskeleton
 from hilo_protocol.reference_path import NORMATIVE_FOURIER, path_from_fourier
 from hilo_protocol.sim import SimState, draw_participant, expected_cost, true_optimum
@@ -241,6 +242,7 @@ def test_days_follow_in_order_and_belong_to_one_participant():
 
 
 # -- calibration (the paper's findings, loosely) ------------------------------------------
+@pytest.mark.slow
 def test_most_participants_have_an_interior_optimum_with_the_knee_stiffer():
     # V1–V6 (n_trials=1): (394, 375), (125, 281), (113, 269), (344, 138), (0, 344),
     # (19, 94) Nm/rad — bench/bench_calibration.py measures the same over 50 participants

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from hilo_protocol.controller import ControllerSettings
-from hilo_protocol.drivers.base import SampleBlock
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.reference_path import NORMATIVE_FOURIER, path_from_fourier
 from hilo_protocol.sim import SimState, draw_participant, loop
 from hilo_protocol.sim.path_search import PathTables

@@ -27,7 +27,9 @@ from omegaconf import OmegaConf
 
 from hilo_protocol.clock import SimulatedClock, WallClock
 from hilo_protocol.config.schema import DeviceLimitsConfig
-from hilo_protocol.drivers.base import DeviceContext, DeviceDriver, DeviceLimits, SampleBlock
+from hilo_protocol.core_types import SampleBlock
+from hilo_protocol.device_context import DeviceContext, DeviceLimits
+from hilo_protocol.drivers.base import DeviceDriver
 from hilo_protocol.drivers.can import CanExoskeleton
 from hilo_protocol.drivers.can.h3_firmware import TechnaidH3Firmware
 from hilo_protocol.drivers.can.options import FirmwareFaults, parse_options
@@ -439,6 +441,7 @@ def check_day(cli: CLI) -> None:
     json.dumps(done)
 
 
+@pytest.mark.slow
 def test_a_day_of_the_quick_protocol_runs_over_the_h3_profile(h3_day: CLI) -> None:
     check_day(h3_day)
 
@@ -450,6 +453,7 @@ def test_the_quick_protocol_as_shipped_runs_over_the_h3_profile(cli: CLI) -> Non
     check_day(cli)
 
 
+@pytest.mark.slow
 def test_technaid_h3_and_exo_h3_give_the_same_day_but_for_the_wire(h3_day: CLI,
                                                                       tmp_path: Any) -> None:
     """device=exo_h3 with nothing else changed: the same steps, samples and stiffnesses
@@ -474,6 +478,7 @@ def test_technaid_h3_and_exo_h3_give_the_same_day_but_for_the_wire(h3_day: CLI,
     assert np.allclose(h3_cost[first], exo_cost[first], rtol=0.15)  # whole-Nm torque
 
 
+@pytest.mark.slow
 def test_a_silent_h3_stops_the_session_safely_and_the_day_resumes(cli: CLI) -> None:
     silent = "device.options.simulated_firmware.faults.silent_after_s=10"
     run = cli.run("+participant=S1", "device=technaid_h3", *SHORT, silent)

@@ -22,8 +22,8 @@ from hilo_protocol.console.keys import KeyReader, cbreak
 from hilo_protocol.console.state import SessionView
 from hilo_protocol.console.summary import day_summary
 from hilo_protocol.console.view import screen
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.day_plan import DayPlan, Step
-from hilo_protocol.drivers.base import SampleBlock
 from hilo_protocol.engine.observers import Observer
 from hilo_protocol.storage.journal import Event, read_journal
 

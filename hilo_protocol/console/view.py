@@ -28,8 +28,8 @@ from rich.table import Table
 from rich.text import Text
 
 from hilo_protocol.console.state import CandidateRow, SessionView, TimelineRow, hms, k_text
+from hilo_protocol.core_types import LEGS
 from hilo_protocol.day_plan import Step
-from hilo_protocol.drivers.base import LEGS
 
 _MARK = {"done": ("✓", "green"), "current": ("▶", "bold yellow"), "next": ("›", "cyan"),
          "pending": ("·", "dim")}

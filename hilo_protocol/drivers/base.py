@@ -13,16 +13,21 @@ Arrays use anatomical order: legs ``(left, right)`` × joints ``(hip, knee)``.
 from __future__ import annotations
 
 import logging
-import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from hilo_protocol.clock import Clock
-from hilo_protocol.controller import ControllerSettings, damping
+from hilo_protocol.controller import damping
+from hilo_protocol.core_types import (
+    JOINTS,
+    LEGS,
+    BlockCallback,
+    SampleBlock,
+    TrialCommand,
+    TrialResult,
+)
+from hilo_protocol.device_context import DeviceContext, DeviceLimits
 from hilo_protocol.drivers.safety import (
     Fault,
     FaultKind,
@@ -32,136 +37,25 @@ from hilo_protocol.drivers.safety import (
     Watchdog,
     WatchdogSettings,
 )
-from hilo_protocol.errors import StorageError, TrialRejected, UserError
-from hilo_protocol.reference_path import ReferencePath
+from hilo_protocol.errors import StorageError, TrialRejected
 
-LEGS: tuple[str, str] = ("left", "right")
-JOINTS: tuple[str, str] = ("hip", "knee")
+#: The seam's names, the shared data types among them (defined in
+#: :mod:`hilo_protocol.core_types` and :mod:`hilo_protocol.device_context`, re-exported
+#: here so a driver imports everything it implements against from one module).
+__all__ = [
+    "JOINTS",
+    "LEGS",
+    "BlockCallback",
+    "DeviceContext",
+    "DeviceDriver",
+    "DeviceLimits",
+    "SampleBlock",
+    "TrialAborted",
+    "TrialCommand",
+    "TrialResult",
+]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class DeviceLimits:
-    """Limits no command may exceed, and the envelope's timings (from the device profile).
-
-    Angles in radians ``(min, max)``, velocity in rad/s, times in seconds.
-    """
-
-    max_stiffness: float  # Nm/rad
-    max_torque: float  # Nm
-    hip_angle: tuple[float, float] = (math.radians(-60.0), math.radians(140.0))
-    knee_angle: tuple[float, float] = (math.radians(-30.0), math.radians(140.0))
-    max_velocity: float = math.radians(1500.0)
-    state_timeout_s: float = 0.1  # no joint state for this long → safe state
-    loop_timeout_s: float = 0.1  # host loop silent for this long → safe state
-    ramp_s: float = 1.0  # torque ramps up over this long at each trial's start
-
-    @classmethod
-    def from_config(cls, cfg: Any) -> DeviceLimits:
-        """Check a ``device.limits`` config section and convert it (degrees → radians).
-
-        Raises :class:`UserError` naming ``device.limits.<key>`` for a bad value.
-        """
-        def need(ok: bool, key: str, what: str) -> None:
-            if not ok:
-                raise UserError(f"device.limits.{key}: must be {what}, got {getattr(cfg, key)!r}")
-
-        def finite(*values: float) -> bool:
-            return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
-
-        def angle_range(key: str) -> tuple[float, float]:
-            pair = list(getattr(cfg, key))
-            need(len(pair) == 2 and finite(*pair) and pair[0] < pair[1], key,
-                 "[min, max] in degrees with min < max")
-            return math.radians(pair[0]), math.radians(pair[1])
-
-        for key in ("max_stiffness", "max_torque_nm", "max_velocity_deg_s"):
-            need(finite(getattr(cfg, key)) and getattr(cfg, key) > 0, key, "a number > 0")
-        for key in ("state_timeout_s", "loop_timeout_s"):
-            need(finite(getattr(cfg, key)) and 0.001 <= getattr(cfg, key) <= 10, key,
-                 "between 0.001 and 10 s")
-        need(finite(cfg.ramp_s) and 0 <= cfg.ramp_s <= 60, "ramp_s", "between 0 and 60 s")
-        return cls(max_stiffness=float(cfg.max_stiffness), max_torque=float(cfg.max_torque_nm),
-                   hip_angle=angle_range("hip_angle_deg"),
-                   knee_angle=angle_range("knee_angle_deg"),
-                   max_velocity=math.radians(cfg.max_velocity_deg_s),
-                   state_timeout_s=float(cfg.state_timeout_s),
-                   loop_timeout_s=float(cfg.loop_timeout_s), ramp_s=float(cfg.ramp_s))
-
-
-@dataclass(frozen=True)
-class DeviceContext:
-    """Everything a driver needs to know about the session it serves."""
-
-    participant_id: str
-    participant_seed: int
-    trained_leg: str  # "left" or "right"
-    reference_path: ReferencePath
-    controller: ControllerSettings
-    limits: DeviceLimits
-    rate_hz: float
-    clock: Clock
-    realtime: bool = False
-    options: dict[str, Any] = field(default_factory=dict)
-    #: The simulator's human model (``participant.model``; real devices ignore it).
-    participant_model: str = "tracking"
-
-    @property
-    def trained_index(self) -> int:
-        """Index of the trained leg in :data:`LEGS`."""
-        return LEGS.index(self.trained_leg)
-
-
-@dataclass(frozen=True)
-class TrialCommand:
-    """One trial for the device: how long, which stiffness, whether to assist at all."""
-
-    step_id: str
-    duration_s: float
-    stiffness: np.ndarray  # (2 legs, 2 joints) Nm/rad
-    assisted: bool
-    seed: int  # randomness of a simulated device for this step
-
-
-@dataclass
-class SampleBlock:
-    """Consecutive joint samples of a trial, all arrays with the same first axis ``N``."""
-
-    time_s: np.ndarray  # (N,) seconds since the trial started
-    angle: np.ndarray  # (N, 2, 2) actual joint angles [rad]
-    reference: np.ndarray  # (N, 2, 2) closest point on the reference path [rad]
-    tracking_error: np.ndarray  # (N, 2, 2) q_ref − q_act after the dead band [rad]
-    torque: np.ndarray  # (N, 2, 2) assistance torque applied [Nm]
-    phase: np.ndarray  # (N,) gait phase of the trained leg in [0, 1), NaN if unknown
-
-    def __len__(self) -> int:
-        return int(self.time_s.shape[0])
-
-    @staticmethod
-    def concatenate(blocks: list[SampleBlock]) -> SampleBlock:
-        """Join blocks in time order into one block."""
-        names = ("time_s", "angle", "reference", "tracking_error", "torque", "phase")
-        if not blocks:
-            shapes = {"time_s": (0,), "phase": (0,)}
-            return SampleBlock(**{n: np.zeros(shapes.get(n, (0, 2, 2))) for n in names})
-        return SampleBlock(**{n: np.concatenate([getattr(b, n) for b in blocks]) for n in names})
-
-
-@dataclass
-class TrialResult:
-    """What a device returns for a trial: its samples and the gains actually applied."""
-
-    samples: SampleBlock
-    stiffness: np.ndarray  # (2, 2) Nm/rad applied
-    damping: np.ndarray  # (2, 2) Nm·s/rad applied
-    completed: bool = True
-    fault: str | None = None
-    #: JSON-serialisable counters journaled with the trial (clamps, missed deadlines, ...).
-    diagnostics: dict[str, Any] = field(default_factory=dict)
-
-
-BlockCallback = Callable[[SampleBlock], None]
 
 
 class TrialAborted(Exception):
@@ -188,6 +82,10 @@ class DeviceDriver(ABC):
 
     #: Name of the driver in the registry.
     name: str = "abstract"
+    #: The keys of ``device.options`` that change a trial's outcome (not only how it is
+    #: carried or delivered): a study resumed with another value is a configuration
+    #: change (:mod:`hilo_protocol.engine.drift`), like the limits or the cost.
+    outcome_options: tuple[str, ...] = ()
 
     def __init__(self, context: DeviceContext) -> None:
         self.context = context

@@ -101,7 +101,7 @@ class EnvelopeCounters:
 class SafetyEnvelope:
     """Limits every command and latches faults; see the module docstring.
 
-    ``limits`` is a :class:`~hilo_protocol.drivers.base.DeviceLimits`. ``on_fault`` is
+    ``limits`` is a :class:`~hilo_protocol.device_context.DeviceLimits`. ``on_fault`` is
     called once per latched fault, outside the lock (the driver goes to its safe state
     there); listeners added with :meth:`add_listener` are told after it.
     """

@@ -20,8 +20,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.day_plan import Step
-from hilo_protocol.drivers.base import SampleBlock
 from hilo_protocol.errors import StorageError
 from hilo_protocol.storage.journal import Event
 

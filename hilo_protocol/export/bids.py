@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from hilo_protocol import __version__
-from hilo_protocol.drivers.base import JOINTS, LEGS
+from hilo_protocol.core_types import JOINTS, LEGS
 from hilo_protocol.errors import UserError
 from hilo_protocol.export.source import Participant, Run, Study
 from hilo_protocol.export.tables import number_lines, write_json, write_rows

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hilo_protocol.drivers.base import JOINTS, LEGS
+from hilo_protocol.core_types import JOINTS, LEGS
 from hilo_protocol.export.tables import number_lines
 from hilo_protocol.recording.reader import TrialSamples
 

@@ -7,7 +7,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hilo_protocol.drivers.base import LEGS
+from hilo_protocol.core_types import LEGS
 from hilo_protocol.export.source import Attempt, Participant, Run, Study
 from hilo_protocol.export.tables import write_rows
 from hilo_protocol.recording.reader import TrialSamples

@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 
 from hilo_protocol.config.schema import AppConfig
+from hilo_protocol.core_types import JOINTS, LEGS, SampleBlock
 from hilo_protocol.day_plan import Step
-from hilo_protocol.drivers.base import JOINTS, LEGS, SampleBlock
 from hilo_protocol.recording.schemas import QUANTITIES
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event, Journal

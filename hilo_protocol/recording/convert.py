@@ -23,7 +23,7 @@ import numpy as np
 from mcap.writer import CompressionType
 
 from hilo_protocol import __version__
-from hilo_protocol.drivers.base import SampleBlock
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.recording import joint_sample
 from hilo_protocol.recording.bulk import BulkWriter
 from hilo_protocol.recording.reader import Recording, _schema, decode, list_recordings

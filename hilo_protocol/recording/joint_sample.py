@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from hilo_protocol.drivers.base import JOINTS, LEGS, SampleBlock
+from hilo_protocol.core_types import JOINTS, LEGS, SampleBlock
 from hilo_protocol.recording.schemas import QUANTITIES
 
 #: The schema's name (a ROS 2 style ``package/msg/Type``).

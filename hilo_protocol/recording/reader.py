@@ -27,8 +27,8 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.summary import Summary
 
 from hilo_protocol.config.schema import CostLegs
+from hilo_protocol.core_types import LEGS, SampleBlock
 from hilo_protocol.cost import CostWeights, Normalisation, TrialCost
-from hilo_protocol.drivers.base import LEGS, SampleBlock
 from hilo_protocol.recording import joint_sample
 from hilo_protocol.recording.schemas import QUANTITIES, SAMPLE_COLUMNS, Topic, joint_columns
 from hilo_protocol.scoring import score_trial

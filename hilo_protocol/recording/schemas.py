@@ -18,7 +18,7 @@ import json
 from enum import StrEnum
 from typing import Any
 
-from hilo_protocol.drivers.base import JOINTS, LEGS
+from hilo_protocol.core_types import JOINTS, LEGS
 
 #: Version of the recording layout (the ``hilo_protocol`` metadata record names it).
 FORMAT_VERSION = 2

@@ -41,8 +41,8 @@ from mcap.writer import LIBRARY_IDENTIFIER as MCAP_LIBRARY
 from mcap.writer import CompressionType
 
 from hilo_protocol import __version__
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.day_plan import DayPlan, Step
-from hilo_protocol.drivers.base import SampleBlock
 from hilo_protocol.errors import StorageError, storage_errors
 from hilo_protocol.recording import joint_sample
 from hilo_protocol.recording.bulk import BulkWriter

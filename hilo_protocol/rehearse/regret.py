@@ -25,7 +25,7 @@ import numpy as np
 from hilo_protocol.clock import SimulatedClock
 from hilo_protocol.config.build import build_controller, build_cost_weights, build_reference_path
 from hilo_protocol.config.schema import AppConfig
-from hilo_protocol.drivers.base import DeviceContext, DeviceLimits
+from hilo_protocol.device_context import DeviceContext, DeviceLimits
 from hilo_protocol.rehearse.runs import Run
 from hilo_protocol.sim import expected_cost, true_optimum
 

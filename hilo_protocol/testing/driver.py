@@ -57,13 +57,9 @@ from typing import Any, Protocol
 import numpy as np
 import pytest
 
-from hilo_protocol.drivers.base import (
-    DeviceContext,
-    DeviceDriver,
-    DeviceLimits,
-    SampleBlock,
-    TrialCommand,
-)
+from hilo_protocol.core_types import SampleBlock, TrialCommand
+from hilo_protocol.device_context import DeviceContext, DeviceLimits
+from hilo_protocol.drivers.base import DeviceDriver
 from hilo_protocol.drivers.safety import Fault, FaultKind
 from hilo_protocol.errors import TrialRejected
 

@@ -41,8 +41,8 @@ import numpy as np
 
 from hilo_protocol.config.schema import AppConfig, FeedbackLeg, Phase
 from hilo_protocol.console.state import SessionView
+from hilo_protocol.core_types import LEGS, SampleBlock
 from hilo_protocol.day_plan import DayPlan, Step
-from hilo_protocol.drivers.base import LEGS, SampleBlock
 from hilo_protocol.reference_path import ReferencePath
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event
