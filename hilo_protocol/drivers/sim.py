@@ -16,7 +16,8 @@ Options (``context.options``, from the device profile):
 * ``block_s`` (default 1.0): samples are delivered to ``on_block`` in blocks this long.
 * ``angle_resolution_rad``, ``torque_resolution_nm`` (default 0: exact): the steps in
   which the simulated device measures the pose and applies the torque. A CAN bus carries
-  both in steps (the ``exo_h3`` profile: 10⁻⁴ rad and 0.01 Nm); with the same steps here
+  both in steps (the ``exo_h3`` profile: 10⁻⁴ rad and 0.01 Nm, which the shipped
+  ``devices/sim.yaml`` sets too; :func:`hilo_protocol.sim.bus_steps`); with them here
   a trial on ``device=sim`` gives the samples of the same trial on ``device=exo_h3`` in
   lock-step bit for bit (``tests/test_one_model.py``; docs/simulator.md).
 
@@ -46,6 +47,7 @@ from hilo_protocol.sim import (
     PathTables,
     SimState,
     TrialSimulation,
+    bus_steps,
     draw_participant,
     overnight_update,
     rest_update,
@@ -70,6 +72,7 @@ class SimulatedExoskeleton(DeviceDriver):
     """The ``sim`` driver: the virtual participant of ``context.participant_seed``."""
 
     name = "sim"
+    outcome_options = ("angle_resolution_rad", "torque_resolution_nm")
 
     @classmethod
     def check_profile(cls, options: dict[str, Any], limits: Any, realtime: bool,
@@ -136,6 +139,7 @@ class SimulatedExoskeleton(DeviceDriver):
     # -- trials and rests ----------------------------------------------------------------
     def _run_trial(self, command: TrialCommand, on_block: BlockCallback | None) -> TrialResult:
         ctx = self.context
+        angle_step, torque_step = bus_steps(ctx.options)
         sim = TrialSimulation(
             self.participant, self.tables, ctx.controller,
             torque_limit=min(ctx.controller.torque_limit, ctx.limits.max_torque),
@@ -143,8 +147,7 @@ class SimulatedExoskeleton(DeviceDriver):
             stiffness=np.asarray(command.stiffness, dtype=float), assisted=command.assisted,
             duration_s=command.duration_s, seed=command.seed, state=self.model_state,
             ramp_s=ctx.limits.ramp_s,
-            angle_resolution=float(ctx.options.get("angle_resolution_rad", 0.0)),
-            torque_resolution=float(ctx.options.get("torque_resolution_nm", 0.0)),
+            angle_resolution=angle_step, torque_resolution=torque_step,
         )
         block_n = max(round(float(ctx.options.get("block_s", 1.0)) * ctx.rate_hz), 1)
         start = ctx.clock.now()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+from collections.abc import Sequence
 from enum import Enum
 from typing import Any
 
@@ -35,8 +36,14 @@ def _flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
         out[prefix] = str(value) if isinstance(value, Enum) else value
 
 
-def optimisation_settings(app: AppConfig, path: ReferencePath) -> dict[str, Any]:
-    """Flat ``key → value`` of everything that changes the optimisation."""
+def optimisation_settings(app: AppConfig, path: ReferencePath,
+                          outcome_options: Sequence[str] = ()) -> dict[str, Any]:
+    """Flat ``key → value`` of everything that changes the optimisation.
+
+    ``outcome_options`` are the keys of ``device.options`` that change a trial's outcome
+    (the driver's :attr:`~hilo_protocol.drivers.base.DeviceDriver.outcome_options`); a
+    key the profile does not set is absent.
+    """
     out: dict[str, Any] = {}
     for section in SECTIONS:
         _flatten(section, getattr(app, section), out)
@@ -44,6 +51,9 @@ def optimisation_settings(app: AppConfig, path: ReferencePath) -> dict[str, Any]
         _flatten(f"participant.{key}", getattr(app.participant, key), out)
     for key in DEVICE_KEYS:
         _flatten(f"device.{key}", getattr(app.device, key), out)
+    for key in outcome_options:
+        if key in app.device.options:
+            out[f"device.options.{key}"] = app.device.options[key]
     for key in OPERATOR_KEYS:
         out.pop(key, None)
     out["path.points_sha256"] = hashlib.sha256(path.points.tobytes()).hexdigest()[:16]
@@ -56,6 +66,8 @@ ADDED_SETTINGS: dict[str, Any] = {
     "optimizer.reevaluations": 1, "optimizer.startup_trials": 7, "optimizer.surrogate_after": 3,
     # studies begun before participant.model simulated the guidance model
     "participant.model": "guidance",
+    # studies begun before the simulator measured and applied in the bus's steps: exact
+    "device.options.angle_resolution_rad": 0.0, "device.options.torque_resolution_nm": 0.0,
 }
 
 

@@ -6,7 +6,8 @@ The public API (everything outside ``sim/`` imports only these names):
   (:meth:`~TrialSimulation.advance`, the simulator) or open loop, given the torque held
   over the next sample (:meth:`~TrialSimulation.step`) or block
   (:meth:`~TrialSimulation.apply`), as the CAN simulated firmware drives it;
-* :class:`PathTables` — the reference path prepared for it;
+* :class:`PathTables` — the reference path prepared for it; :func:`bus_steps` — the
+  steps in which a device profile's simulated device measures and applies;
 * :class:`Participant`, :func:`draw_participant` — the virtual person's fixed parameters,
   under one of the human models :data:`MODELS` (default :data:`DEFAULT_MODEL`);
 * :class:`SimState` and :func:`rest_update`, :func:`overnight_update` — what evolves
@@ -22,9 +23,9 @@ terms of the compiled loop are in one block there), :mod:`~hilo_protocol.sim.tru
 from hilo_protocol.sim.model import SimState, overnight_update, rest_update
 from hilo_protocol.sim.participant import DEFAULT_MODEL, MODELS, Participant, draw_participant
 from hilo_protocol.sim.path_search import PathTables
-from hilo_protocol.sim.trial import TrialSimulation
+from hilo_protocol.sim.trial import TrialSimulation, bus_steps
 from hilo_protocol.sim.truth import expected_cost, expected_terms, true_optimum
 
 __all__ = ["DEFAULT_MODEL", "MODELS", "Participant", "PathTables", "SimState",
-           "TrialSimulation", "draw_participant", "expected_cost", "expected_terms",
+           "TrialSimulation", "bus_steps", "draw_participant", "expected_cost", "expected_terms",
            "overnight_update", "rest_update", "true_optimum"]

@@ -12,12 +12,13 @@ state gives bit-identical samples, however the samples are blocked.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from hilo_protocol.controller import ControllerSettings, damping
-from hilo_protocol.drivers.base import SampleBlock
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.sim import loop
 from hilo_protocol.sim.model import SimState, stance_weight, walk_update
 from hilo_protocol.sim.participant import STRIDE_HARMONICS, Participant, fourier_basis
@@ -36,6 +37,17 @@ def _stride_noise_scale() -> np.ndarray:
 
 
 _EPS_SCALE = _stride_noise_scale()
+
+
+def bus_steps(options: Mapping[str, Any]) -> tuple[float, float]:
+    """The (angle [rad], torque [N·m]) steps of a device profile's ``options``.
+
+    The sim driver's ``angle_resolution_rad`` and ``torque_resolution_nm`` (absent: 0,
+    exact), as :class:`TrialSimulation` takes them: the driver's trials and the truth of
+    a participant (:mod:`~hilo_protocol.sim.truth`) read them here alike.
+    """
+    return (float(options.get("angle_resolution_rad", 0.0)),
+            float(options.get("torque_resolution_nm", 0.0)))
 
 
 class TrialSimulation:

@@ -15,11 +15,11 @@ from collections.abc import Sequence
 import numpy as np
 
 from hilo_protocol.cost import CostWeights, Normalisation, TrialCost, kept_samples, trial_cost
-from hilo_protocol.drivers.base import DeviceContext
+from hilo_protocol.device_context import DeviceContext
 from hilo_protocol.sim.model import SimState, learn_minute
 from hilo_protocol.sim.participant import Participant, draw_participant
 from hilo_protocol.sim.path_search import PathTables
-from hilo_protocol.sim.trial import TrialSimulation
+from hilo_protocol.sim.trial import TrialSimulation, bus_steps
 
 #: The default grid of :func:`true_optimum` (Nm/rad), for each of hip and knee.
 DEFAULT_GRID = tuple(float(k) for k in range(0, 401, 50))
@@ -69,7 +69,9 @@ def expected_terms(participant_seed: int, stiffness: Sequence[float], context: D
     default to the paper's with the shipped ``normalisation=squared``.
     ``state`` defaults to :func:`practised_state`; the participant is taken as used to
     the stiffness (:func:`adapted_state`), and each trial starts from that same state.
-    ``model`` is the human model (default: the context's ``participant_model``).
+    ``model`` is the human model (default: the context's ``participant_model``). The
+    device measures and applies in the steps of the context's options
+    (:func:`~hilo_protocol.sim.trial.bus_steps`), as the sim driver's trials do.
     """
     weights = weights or CostWeights(normalisation=Normalisation.SQUARED)  # the config's
     participant = draw_participant(participant_seed,
@@ -81,6 +83,7 @@ def expected_terms(participant_seed: int, stiffness: Sequence[float], context: D
     applied = k if assisted else np.zeros((2, 2))
     start = adapted_state(participant, applied, state if state is not None else practised_state())
     leg = context.trained_index
+    angle_step, torque_step = bus_steps(context.options)
     effort = tracking = stiffness_term = 0.0
     for i in range(n_trials):
         sim = TrialSimulation(
@@ -88,7 +91,8 @@ def expected_terms(participant_seed: int, stiffness: Sequence[float], context: D
             torque_limit=min(context.controller.torque_limit, context.limits.max_torque),
             rate_hz=context.rate_hz, trained_index=leg, stiffness=k, assisted=assisted,
             duration_s=duration_s, seed=seed + i, state=start,
-            ramp_s=context.limits.ramp_s,
+            ramp_s=context.limits.ramp_s, angle_resolution=angle_step,
+            torque_resolution=torque_step,
         )
         samples = sim.run()
         keep = kept_samples(samples.time_s, discard_s)
