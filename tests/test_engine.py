@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from hilo_protocol import drivers
 from hilo_protocol.config.load import register_shipped_groups, validate
@@ -78,6 +80,15 @@ def test_rerun_of_a_complete_day_changes_nothing(tmp_path: Path) -> None:
     before = journal.read_bytes()
     assert run_session(app_for(tmp_path, "day=1")) == 0
     assert journal.read_bytes() == before
+
+
+def test_a_session_runs_one_day_and_day_all_is_refused_before_anything_is_written(
+        tmp_path: Path) -> None:
+    """``day=all`` is the command line's (it runs the days in turn); handed to a session
+    it is a one-line error naming ``day``, and no folder is made."""
+    with pytest.raises(UserError, match=r"^day: a session runs one day.*got 'all'"):
+        run_session(app_for(tmp_path, "day=all"))
+    assert not (tmp_path / "quick").exists()
 
 
 def test_same_seed_same_table_and_participants_differ(tmp_path: Path) -> None:
@@ -151,3 +162,35 @@ def test_settings_added_later_do_not_count_as_a_change_at_their_old_behaviour() 
     assert diff_settings(old, changed) == ["optimizer.surrogate_after: <absent> → 5"]
     assert diff_settings({**old, "optimizer.startup_trials": 7}, old) == [
         "optimizer.startup_trials: 7 → <absent>"]
+
+
+# -- one fold: each event once ---------------------------------------------------------------
+@pytest.fixture(scope="module")
+def two_days_of_events(tmp_path_factory: pytest.TempPathFactory) -> list[dict]:
+    """The journal of both days of the quick protocol (fake device)."""
+    data = tmp_path_factory.mktemp("fold")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setitem(drivers.BUILTIN_DRIVERS, "fake", "tests.fakes:FakeExoskeleton")
+        assert run_session(app_for(data, "day=1")) == 0
+        assert run_session(app_for(data, "day=2")) == 0
+    return read_journal(data / "quick" / "S1" / "journal.jsonl").events
+
+
+@given(cuts=st.lists(st.integers(min_value=0, max_value=400), max_size=8))
+@settings(max_examples=40, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_a_progress_extended_piece_by_piece_is_the_whole_fold(
+        two_days_of_events: list[dict], cuts: list[int]) -> None:
+    """The engine and the console extend one Progress as the journal grows; that equals
+    folding the whole journal at once, wherever the journal is cut."""
+    from hilo_protocol.engine.progress import Progress, progress_from_events
+
+    events = two_days_of_events
+    grown = Progress()
+    for cut in sorted(min(c, len(events)) for c in cuts):
+        grown.extend(events[:cut])
+    grown.extend(events)
+    assert grown == progress_from_events(events)
+    assert grown.folded == len(events) and grown.days_completed == {1, 2}
+    with pytest.raises(ValueError, match="not the same journal"):
+        grown.extend(events[:-1])

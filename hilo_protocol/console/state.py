@@ -20,8 +20,8 @@ from typing import Any, cast
 import numpy as np
 
 from hilo_protocol.config.schema import AppConfig, Phase
+from hilo_protocol.core_types import LEGS, SampleBlock
 from hilo_protocol.day_plan import DayPlan, Step, compile_day
-from hilo_protocol.drivers.base import LEGS, SampleBlock
 from hilo_protocol.engine.progress import Progress, progress_from_events
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event
@@ -175,7 +175,7 @@ class SessionView:
         """Fold one journaled event into the view."""
         with self.lock:
             self.events.append(event)
-            self.progress = progress_from_events(self.events)
+            self.progress.extend(self.events)
             kind = event["event"]
             if kind in (EventName.trial_started, EventName.break_started):
                 self.running = self._step(event["step"])

@@ -20,12 +20,13 @@ import numpy as np
 
 from hilo_protocol.clock import Clock, SimulatedClock
 from hilo_protocol.config.schema import AppConfig, Phase, PromptPoint
+from hilo_protocol.core_types import LEGS, SampleBlock, TrialCommand
 from hilo_protocol.cost import CostWeights
 from hilo_protocol.day_plan import DayPlan, Step
-from hilo_protocol.drivers.base import LEGS, DeviceDriver, SampleBlock, TrialCommand
+from hilo_protocol.drivers.base import DeviceDriver
 from hilo_protocol.engine.observers import Observer, ObserverFailure, Observers, Subscriber
 from hilo_protocol.engine.operator import AutoOperator, Command, Operator
-from hilo_protocol.engine.progress import Progress, progress_from_events
+from hilo_protocol.engine.progress import Progress
 from hilo_protocol.errors import DeviceFault, SessionInterrupted, TrialRejected
 from hilo_protocol.optimizer import Optimizer
 from hilo_protocol.scoring import condition_stiffness, leg_stiffness, score_trial
@@ -69,6 +70,7 @@ class Engine:
         self.current_step: Step | None = None
         self._pause_pending = False  # a pause asked for during a trial, held before the next
         self.observers = Observers(parts.observers, self._journal_failure)
+        self._progress = Progress()
 
     # -- journal + observers ---------------------------------------------------------
     def emit(self, event: EventName, **fields: Any) -> Event:
@@ -82,12 +84,12 @@ class Engine:
         return record
 
     def _journal_failure(self, failure: ObserverFailure) -> None:
-        self.emit(EventName.observer_failed, day=self.app.day, **failure.fields())
+        self.emit(EventName.observer_failed, day=self.p.plan.day, **failure.fields())
 
     @property
     def progress(self) -> Progress:
-        """The journal folded into progress (recomputed; journals are small)."""
-        return progress_from_events(self.p.journal.events)
+        """The journal folded into progress (each event once, as the journal grows)."""
+        return self._progress.extend(self.p.journal.events)
 
     # -- the day ---------------------------------------------------------------------
     def run(self) -> None:
@@ -105,9 +107,9 @@ class Engine:
                 self.run_break(step)
             self.current_step = None
         progress = self.progress
-        if self.app.day not in progress.days_completed:
+        if self.p.plan.day not in progress.days_completed:
             best = progress.best()
-            self.emit(EventName.day_completed, day=self.app.day,
+            self.emit(EventName.day_completed, day=self.p.plan.day,
                       best=None if best is None else {
                           "step": best["step"], "stiffness": best["trained_stiffness"],
                           "cost": best["cost"]["total"]},
@@ -156,14 +158,14 @@ class Engine:
         Waiting for a person is wall-clock time whatever the engine's clock is.
         """
         where = {"step": step.id} if step is not None else {}
-        self.emit(EventName.session_paused, day=self.app.day, **where)
+        self.emit(EventName.session_paused, day=self.p.plan.day, **where)
         log.info("paused; resume to continue")
         while True:
             command = self.p.operator.poll()
             if command == Command.stop:
                 raise SessionInterrupted("operator stop")
             if command == Command.resume:
-                self.emit(EventName.session_resumed, day=self.app.day, **where)
+                self.emit(EventName.session_resumed, day=self.p.plan.day, **where)
                 log.info("resumed")
                 return
             time.sleep(POLL_S)

@@ -1,11 +1,14 @@
 """What the journal says has happened: a pure reconstruction used to resume.
 
 Nothing here reads files or touches a device; :func:`progress_from_events` folds the
-journal's events into a :class:`Progress`.
+journal's events into a :class:`Progress`, and :meth:`Progress.extend` folds in only the
+events a growing journal gained since (the engine and the console keep one
+:class:`Progress` each and never fold a journal twice).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,6 +39,23 @@ class Progress:
     device_state: dict[str, Any] | None = None
     first_session: Event | None = None
     sessions: int = 0
+    #: How many events, oldest first, are folded in.
+    folded: int = 0
+
+    def apply(self, event: Event) -> None:
+        """Fold in the next event of the journal."""
+        _apply(self, event)
+        self.folded += 1
+
+    def extend(self, events: Sequence[Event]) -> Progress:
+        """Fold in the events of ``events`` past the first :attr:`folded` — those a
+        journal's list gained since this progress last saw it — and return ``self``."""
+        if len(events) < self.folded:
+            raise ValueError(f"the journal has {len(events)} events, fewer than the "
+                             f"{self.folded} already folded: it is not the same journal")
+        for event in events[self.folded:]:
+            self.apply(event)
+        return self
 
     def is_done(self, step_id: str) -> bool:
         """True if the step completed."""
@@ -100,7 +120,4 @@ def _apply(p: Progress, e: Event) -> None:
 
 def progress_from_events(events: list[Event]) -> Progress:
     """Fold journal events, oldest first, into a :class:`Progress`."""
-    progress = Progress()
-    for event in events:
-        _apply(progress, event)
-    return progress
+    return Progress().extend(events)

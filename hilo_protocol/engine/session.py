@@ -21,7 +21,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING
 
 from omegaconf import OmegaConf
 
@@ -31,8 +31,9 @@ from hilo_protocol.config.build import build_controller, build_cost_weights, bui
 from hilo_protocol.config.path_file import PathFile, journaled_path_file, pin_path_file
 from hilo_protocol.config.schema import AppConfig
 from hilo_protocol.day_plan import DayPlan, compile_day
+from hilo_protocol.device_context import DeviceContext, DeviceLimits
 from hilo_protocol.drivers import create_driver, driver_class
-from hilo_protocol.drivers.base import DeviceContext, DeviceDriver, DeviceLimits
+from hilo_protocol.drivers.base import DeviceDriver
 from hilo_protocol.engine.drift import diff_settings, optimisation_settings
 from hilo_protocol.engine.engine import Engine, EngineParts
 from hilo_protocol.engine.identity import check_journal_owner
@@ -93,6 +94,11 @@ class Prepared:
     drift: list[str]
     path_file: PathFile | None = None  # the path CSV pinned for the participant's study
 
+    @property
+    def day(self) -> int:
+        """The session's day (its plan's): ``app.day`` checked to be one day's number."""
+        return self.plan.day
+
 
 def optimizer_settings(app: AppConfig) -> OptimizerSettings:
     """The optimiser's settings from the config."""
@@ -105,8 +111,13 @@ def optimizer_settings(app: AppConfig) -> OptimizerSettings:
 
 
 def session_day(app: AppConfig) -> int:
-    """The session's day, a number: ``day=all`` is expanded into days before a session."""
-    return cast(int, app.day)
+    """The session's day, a number. ``day=all`` is expanded into days before a session
+    (:func:`study_days`; the command line runs them in turn): a session runs one day."""
+    if not isinstance(app.day, int) or isinstance(app.day, bool):
+        raise UserError(f"day: a session runs one day, a number between 1 and "
+                        f"protocol.days={app.protocol.days} (got {app.day!r}; day=all is run "
+                        "day by day: study_days)")
+    return app.day
 
 
 def prepare(app: AppConfig, check_earlier_days: bool = True) -> Prepared:
@@ -126,7 +137,8 @@ def prepare(app: AppConfig, check_earlier_days: bool = True) -> Prepared:
         app = dataclasses.replace(app, path=dataclasses.replace(app.path,
                                                                 csv_file=path_file.file))
     path = build_reference_path(app.path)
-    driver_class(app.device.driver).check_profile(  # a bad device profile writes nothing
+    driver = driver_class(app.device.driver)
+    driver.check_profile(  # a bad device profile writes nothing
         dict(app.device.options), DeviceLimits.from_config(app.device.limits), app.realtime,
         app.device.rate_hz)
     progress = progress_from_events(events)
@@ -135,16 +147,17 @@ def prepare(app: AppConfig, check_earlier_days: bool = True) -> Prepared:
     for earlier in range(1, day) if check_earlier_days else ():
         if earlier not in progress.days_completed:
             raise UserError(
-                f"day {app.day} cannot start for {app.participant.id}: day {earlier} is not "
+                f"day {day} cannot start for {app.participant.id}: day {earlier} is not "
                 f"complete in {folder.root} — run day={earlier} first (it resumes where it "
                 "stopped)")
-    settings = json.loads(json.dumps(optimisation_settings(app, path)))
+    settings = json.loads(json.dumps(optimisation_settings(app, path,
+                                                           driver.outcome_options)))
     drift: list[str] = []
     if progress.first_session is not None:
         drift = diff_settings(progress.first_session.get("settings", {}), settings)
         journaled_plan = progress.plans.get(day)
         if journaled_plan is not None and journaled_plan["steps"] != [s.id for s in plan.steps]:
-            drift.append(f"plan of day {app.day}: steps differ from the journaled plan")
+            drift.append(f"plan of day {day}: steps differ from the journaled plan")
     if drift and not app.accept_config_change:
         lines = "\n  ".join(drift)
         raise UserError(
@@ -180,7 +193,7 @@ def _signals_raise() -> Iterator[None]:
 
 
 def _write_config_copy(prep: Prepared, session_number: int) -> str:
-    name = f"d{prep.app.day}-session{session_number:02d}.yaml"
+    name = f"d{prep.day}-session{session_number:02d}.yaml"
     text = OmegaConf.to_yaml(OmegaConf.structured(prep.app))
     with storage_errors(prep.folder.sessions / name):
         atomic_write(prep.folder.sessions / name, text.encode())
@@ -200,21 +213,21 @@ def _resume_bookkeeping(engine: Engine, prep: Prepared) -> None:
 
 def incomplete_earlier_days(prep: Prepared) -> list[int]:
     """The days before ``prep``'s day that are not complete (a run is refused until they are)."""
-    return [d for d in range(1, int(prep.app.day)) if d not in prep.progress.days_completed]
+    return [d for d in range(1, prep.day) if d not in prep.progress.days_completed]
 
 
 def describe_resume(prep: Prepared) -> str:
     """One line on what this run will do, e.g. 'resuming day 2 at bout 3, trial 5 of 7'."""
     remaining = [s for s in prep.plan.steps if not prep.progress.is_done(s.id)]
-    if prep.app.day in prep.progress.days_completed or not remaining:
-        return f"day {prep.app.day} is already complete for {prep.app.participant.id}"
+    if prep.day in prep.progress.days_completed or not remaining:
+        return f"day {prep.day} is already complete for {prep.app.participant.id}"
     if len(remaining) == len(prep.plan.steps):
-        return f"starting day {prep.app.day} for {prep.app.participant.id}"
+        return f"starting day {prep.day} for {prep.app.participant.id}"
     step = remaining[0]
     where = step.id.split("/", 1)[1].replace("/", ", ")
     if step.trial is not None:
         where = f"bout {step.bout}, trial {step.trial} of {prep.app.optimizer.popsize}"
-    return (f"resuming day {prep.app.day} at {where} "
+    return (f"resuming day {prep.day} at {where} "
             f"({len(prep.plan.steps) - len(remaining)} of {len(prep.plan.steps)} steps done)")
 
 
@@ -248,7 +261,7 @@ def run_session(app: AppConfig, observers: Sequence[Observer | Subscriber] | Non
     one error line and :data:`EXIT_STORAGE_ERROR`.
     """
     prep = prepare(app)
-    if app.day in prep.progress.days_completed:
+    if prep.day in prep.progress.days_completed:
         log.info(describe_resume(prep))
         return 0
     with _claimed(prep.folder) as claim, _signals_raise():
@@ -303,7 +316,7 @@ def _connect(app: AppConfig, lock: ParticipantLock) -> Session | None:
     """
     prep = prepare(app)
     log.info(describe_resume(prep))  # only now: a refused duplicate says nothing of it
-    if app.day in prep.progress.days_completed:
+    if prep.day in prep.progress.days_completed:
         return None
     clock: Clock = WallClock() if app.realtime else SimulatedClock()
     owner = SnapshotOwner(app.participant.id, app.protocol.name,
@@ -347,7 +360,7 @@ class Session:
                 self.lsl.close()
 
     def _open(self, observers: Sequence[Observer | Subscriber], operator: Operator) -> int:
-        app = self.prep.app
+        app, day = self.prep.app, self.prep.day
         self.prep.folder.create(recordings=app.record)
         journal = Journal(self.prep.folder.journal)
         if self.lsl is not None:
@@ -356,7 +369,7 @@ class Session:
             return self._record(journal, observers, operator)
         except SessionInterrupted as stop:  # while the session was being set up or closed
             with critical_section():
-                journal.append(EventName.session_interrupted, day=app.day, reason=stop.signal_name)
+                journal.append(EventName.session_interrupted, day=day, reason=stop.signal_name)
             log.warning("stopped (%s) outside a step; rerun the same command to resume",
                         stop.signal_name)
             return EXIT_INTERRUPTED
@@ -390,7 +403,7 @@ class Session:
     def _run(self, journal: Journal, observers: Sequence[Observer | Subscriber], operator: Operator,
              session_number: int) -> int:
         prep, driver = self.prep, self.driver
-        app = prep.app
+        app, day = prep.app, prep.day
         progress = progress_from_events(journal.events)
         state, table = prep.folder.optimizer_state, prep.folder.trials_csv
 
@@ -409,7 +422,7 @@ class Session:
             clock=self.clock))
         try:
             config_file = _write_config_copy(prep, session_number)
-            engine.emit(EventName.session_started, day=app.day, resumed=progress.sessions > 0,
+            engine.emit(EventName.session_started, day=day, resumed=progress.sessions > 0,
                         pid=os.getpid(), host=socket.gethostname(), version=__version__,
                         config_file=config_file, settings=prep.settings,
                         stale_lock=self.lock.previous_holder, message=describe_resume(prep),
@@ -417,13 +430,13 @@ class Session:
             for event, fields in getattr(driver, "take_notices", list)():
                 engine.emit(EventName(event), **fields)  # e.g. realtime_refused, once
             if self.lsl is not None:  # how the markers' LSL times map onto the journal's
-                engine.emit(EventName.lsl_clock_mapped, day=app.day, **self.lsl.clock_mapping())
+                engine.emit(EventName.lsl_clock_mapped, day=day, **self.lsl.clock_mapping())
             if self.snapshot_rejected is not None:
                 engine.emit(EventName.optimizer_state_rejected, reason=self.snapshot_rejected)
             if prep.drift:
                 engine.emit(EventName.config_change_accepted, changes=prep.drift)
-            if app.day not in progress.plans:
-                engine.emit(EventName.day_planned, day=app.day,
+            if day not in progress.plans:
+                engine.emit(EventName.day_planned, day=day,
                             steps=[s.id for s in prep.plan.steps],
                             validation_order=[[str(c) for c in r]
                                               for r in prep.plan.validation_order],
@@ -434,20 +447,20 @@ class Session:
             engine.run()
             after_trial(journal.events)
             if self.lsl is not None:  # again at the end: the two clocks' drift over the day
-                engine.emit(EventName.lsl_clock_mapped, day=app.day, **self.lsl.clock_mapping())
-            engine.emit(EventName.session_ended, day=app.day, status=EventName.day_completed.value)
+                engine.emit(EventName.lsl_clock_mapped, day=day, **self.lsl.clock_mapping())
+            engine.emit(EventName.session_ended, day=day, status=EventName.day_completed.value)
             return 0
         except SessionInterrupted as stop:
             with critical_section():
                 _stop_safely(engine, driver, f"operator stop ({stop.signal_name})")
-                engine.emit(EventName.session_interrupted, day=app.day, reason=stop.signal_name)
+                engine.emit(EventName.session_interrupted, day=day, reason=stop.signal_name)
             log.warning("session stopped safely (%s); rerun the same command to resume",
                         stop.signal_name)
             return EXIT_INTERRUPTED
         except DeviceFault as fault:
             with critical_section():
                 _stop_safely(engine, driver, f"device fault: {fault}")
-                engine.emit(EventName.session_interrupted, day=app.day,
+                engine.emit(EventName.session_interrupted, day=day,
                             reason=f"device fault: {fault}")
             log.error("device fault: %s — device in safe state; rerun to resume", fault)
             return EXIT_DEVICE_FAULT
@@ -456,7 +469,7 @@ class Session:
                 # journaled if the journal still takes it; else the resume finds the
                 # trial unfinished and journals it then
                 _stop_safely(engine, driver, f"storage: {error}")
-                engine.emit(EventName.session_interrupted, day=app.day, reason=f"storage: {error}")
+                engine.emit(EventName.session_interrupted, day=day, reason=f"storage: {error}")
             return _storage_stopped(error)
         except Exception as bug:  # a bug of ours: safe state, journaled, one line, resumable
             return self._internal_error(engine, driver, bug, session_number)
@@ -466,9 +479,9 @@ class Session:
         """An unexpected exception in the session: the device to its safe state, the cut
         short trial and ``session_interrupted`` journaled, the traceback saved beside the
         session's config copy, one line for the operator; :data:`EXIT_INTERNAL_ERROR`."""
-        app = self.prep.app
+        day = self.prep.day
         what = f"{type(bug).__name__}: {bug}"
-        name = f"d{app.day}-session{session_number:02d}-error.txt"
+        name = f"d{day}-session{session_number:02d}-error.txt"
         saved: str | None = f"sessions/{name}"
         try:
             atomic_write(self.prep.folder.sessions / name,
@@ -478,7 +491,7 @@ class Session:
             log.debug("internal error", exc_info=bug)
         with critical_section(), contextlib.suppress(StorageError):
             _stop_safely(engine, driver, f"internal error: {what}")
-            engine.emit(EventName.session_interrupted, day=app.day,
+            engine.emit(EventName.session_interrupted, day=day,
                         reason=f"internal error: {what}", traceback_file=saved)
         where = f"the traceback is in {self.prep.folder.root / saved}" if saved else \
             "the traceback could not be saved"
