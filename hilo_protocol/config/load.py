@@ -20,7 +20,11 @@ from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 from hilo_protocol.config.schema import AppConfig, Condition, Phase
 from hilo_protocol.cost import kept_samples
 from hilo_protocol.errors import UserError
-from hilo_protocol.optimizer.base import available_optimizers
+from hilo_protocol.optimizer.base import (
+    BUILTIN_OPTIMIZERS,
+    available_optimizers,
+    optimizer_class,
+)
 from hilo_protocol.resources import devices_dir, protocols_dir
 
 _GROUP_DIRS = {"protocol": protocols_dir, "device": devices_dir}
@@ -244,6 +248,11 @@ def _check_optimizer(app: AppConfig) -> None:
     o, limit = app.optimizer, app.device.limits.max_stiffness
     names = available_optimizers()
     _require(o.name in names, "optimizer.name", f"one of {', '.join(names)}", o.name)
+    if o.name not in BUILTIN_OPTIMIZERS:  # a package's entry point: loadable, an Optimizer
+        try:
+            optimizer_class(o.name)
+        except ValueError as exc:
+            raise UserError(f"invalid config: optimizer.name: {exc}") from None
     _require(o.preset in ("paper", "pycma"), "optimizer.preset", "paper or pycma", o.preset)
     for name in ("reevaluations", "startup_trials", "surrogate_after"):
         _require(getattr(o, name) >= 0, f"optimizer.{name}", "an integer ≥ 0", getattr(o, name))

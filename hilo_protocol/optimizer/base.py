@@ -1,7 +1,9 @@
 """The optimiser seam: ask/tell over candidate stiffnesses, with a whole-state snapshot.
 
 The engine talks only to :class:`Optimizer`; it never imports ``cma``. An optimiser is
-picked by name from a small registry (:func:`make_optimizer`), imported lazily, and its
+picked by name from a small registry (:func:`make_optimizer`) — the built-in ones and any
+a package publishes as an entry point in the group ``hilo_protocol.optimizers``
+(``name = "package.module:Class"``) —, imported lazily, and its
 whole state is saved with :meth:`Optimizer.save` and restored bit-exactly with
 :meth:`Optimizer.load` (callable on the base class: the snapshot names its optimiser).
 
@@ -25,6 +27,7 @@ import numbers
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
+from importlib.metadata import entry_points
 from typing import ClassVar
 
 import numpy as np
@@ -43,13 +46,24 @@ __all__ = [
 SNAPSHOT_FORMAT_VERSION = 1
 _MAGIC = b"HILO-OPTIMIZER"
 
-#: Registry of optimisers: name → (module, class), imported on first use.
-_REGISTRY: dict[str, tuple[str, str]] = {
+#: The built-in optimisers: name → (module, class), imported on first use.
+BUILTIN_OPTIMIZERS: dict[str, tuple[str, str]] = {
     "cmaes": ("hilo_protocol.optimizer.cmaes", "CMAESOptimizer"),
     "cmaes_noise": ("hilo_protocol.optimizer.cmaes_noise", "NoiseHandlingCMAESOptimizer"),
     "tpe": ("hilo_protocol.optimizer.tpe", "TPEOptimizer"),
     "surrogate": ("hilo_protocol.optimizer.surrogate", "SurrogateCMAESOptimizer"),
 }
+#: The entry-point group in which a package adds an optimiser (``name = "module:Class"``;
+#: a built-in name cannot be taken).
+ENTRY_POINT_GROUP = "hilo_protocol.optimizers"
+
+
+def _registry() -> dict[str, tuple[str, str]]:
+    found = dict(BUILTIN_OPTIMIZERS)
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        module_name, _, class_name = ep.value.partition(":")
+        found.setdefault(ep.name, (module_name.strip(), class_name.strip()))
+    return found
 
 
 def _floats(name: str, values: Sequence[float]) -> tuple[float, ...]:
@@ -263,19 +277,31 @@ def unpack_snapshot(data: bytes) -> tuple[str, bytes]:
 
 
 def available_optimizers() -> list[str]:
-    """Names accepted by :func:`make_optimizer` (``OptimizerSettings.name``)."""
-    return sorted(_REGISTRY)
+    """Names accepted by :func:`make_optimizer` (``OptimizerSettings.name``): the built-in
+    ones and those of the ``hilo_protocol.optimizers`` entry points."""
+    return sorted(_registry())
 
 
 def optimizer_class(name: str) -> type[Optimizer]:
-    """The optimiser class registered as ``name``; ValueError listing the names if unknown."""
+    """The optimiser class registered as ``name``; ValueError listing the names if unknown,
+    or naming the entry point that cannot be loaded or is not an :class:`Optimizer`."""
+    registry = _registry()
     try:
-        module_name, class_name = _REGISTRY[name]
+        module_name, class_name = registry[name]
     except (KeyError, TypeError):
         raise ValueError(f"unknown optimizer {name!r}; available: "
-                         f"{', '.join(available_optimizers())}") from None
-    cls = getattr(importlib.import_module(module_name), class_name)
-    assert issubclass(cls, Optimizer)
+                         f"{', '.join(sorted(registry))}") from None
+    try:
+        cls = getattr(importlib.import_module(module_name), class_name)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"optimizer {name!r} ({module_name}:{class_name}) could not be "
+                         f"loaded: {exc}") from None
+    if not (isinstance(cls, type) and issubclass(cls, Optimizer)):
+        raise ValueError(f"optimizer {name!r} ({module_name}:{class_name}) is not a "
+                         "subclass of hilo_protocol.optimizer.Optimizer")
+    if cls.name != name:
+        raise ValueError(f"optimizer {name!r} ({module_name}:{class_name}) calls itself "
+                         f"{cls.name!r}: its snapshots would name another optimiser")
     return cls
 
 
