@@ -187,6 +187,7 @@ def saturated_day(tmp_path_factory: pytest.TempPathFactory) -> CLI:
     return cli
 
 
+@pytest.mark.slow
 def test_a_day_runs_over_can_and_journals_the_loop(saturated_day: CLI) -> None:
     """Simulated time is not wall time: with every core busy, no fault in the journal."""
     trials = no_fault(saturated_day)
@@ -216,6 +217,7 @@ def test_a_bad_option_on_the_command_line_is_one_line_and_writes_nothing(cli: CL
     assert not cli.participant("S1", "quick").exists()
 
 
+@pytest.mark.slow
 def test_a_silent_device_stops_the_session_safely_and_it_resumes(cli: CLI, saturated_day: CLI
                                                                   ) -> None:
     reference = saturated_day  # (the same day, uninterrupted, on a saturated machine)
@@ -260,6 +262,7 @@ def run_stalling(cli: CLI, stall_s: float, *args: str) -> Run:
     return Run(proc.returncode, proc.stdout, proc.stderr)
 
 
+@pytest.mark.slow
 def test_a_lockstep_day_with_a_stalling_host_loop_is_the_same_day(cli: CLI,
                                                                   saturated_day: CLI) -> None:
     """Simulated time is not wall time: with the host loop stalling longer than every
@@ -273,6 +276,7 @@ def test_a_lockstep_day_with_a_stalling_host_loop_is_the_same_day(cli: CLI,
         saturated_day.participant("S1", "quick") / "trials.csv").read_bytes()
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 def test_the_quick_protocol_runs_over_can_as_shipped_on_a_saturated_machine(cli: CLI) -> None:
     with load_generator().saturate(seconds=900):
@@ -282,6 +286,7 @@ def test_the_quick_protocol_runs_over_can_as_shipped_on_a_saturated_machine(cli:
         "trial_aborted", "session_interrupted")]
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 def test_a_short_day_over_can_in_real_time(cli: CLI) -> None:
     run = cli.run("+participant=S1", "device=exo_h3", *SHORT, "realtime=true",

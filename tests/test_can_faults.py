@@ -15,6 +15,7 @@ variants, run by CI on its own and measured by bench/bench_can_loop.py.
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from collections.abc import Iterator
@@ -36,7 +37,7 @@ from tests.can_helpers import BusMonitor, can_context, command
 HANG_S = 10.0
 #: Pacings of a test whose real-time variant asserts a time in seconds (CI's slow stage).
 PACINGS = [pytest.param(False, id="lockstep"),
-           pytest.param(True, id="realtime", marks=pytest.mark.slow)]
+           pytest.param(True, id="realtime", marks=[pytest.mark.slow, pytest.mark.alone])]
 
 
 class Rig:
@@ -115,6 +116,7 @@ def test_delayed_frames_are_late_and_the_trial_completes(rig: Rig) -> None:
     assert result.diagnostics["late_frames"] > 0 and rig.firmware.stats["delayed"] > 0
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 def test_frames_delayed_past_the_state_timeout_end_in_the_safe_state() -> None:
     r = Rig(patient=False)
@@ -129,6 +131,7 @@ def test_frames_delayed_past_the_state_timeout_end_in_the_safe_state() -> None:
         r.close()
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 def test_the_device_refuses_commands_answering_stale_states() -> None:
     r = Rig(patient=False, limit_overrides={"state_timeout_s": 1.0})  # the host tolerates ...
@@ -178,6 +181,7 @@ def test_a_silent_device_is_a_fault_after_the_state_timeout_in_device_periods() 
         r.close()
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 def test_a_silent_device_is_a_fault_within_the_state_timeout() -> None:
     r = Rig(realtime=True, patient=False)
@@ -207,6 +211,7 @@ def test_a_device_silent_between_trials_loses_its_heartbeat() -> None:
         r.close()
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 def test_a_device_silent_between_trials_loses_its_heartbeat_in_time() -> None:
     r = Rig(realtime=True, patient=False)
@@ -235,7 +240,11 @@ def test_a_burst_of_error_frames_is_a_bus_error(realtime: bool) -> None:
         result = r.driver.run_trial(command(5.0))
         _, fault = r.first_fault()
         assert not result.completed and fault.kind == FaultKind.bus_error
-        assert result.diagnostics["error_frames"] > r.driver.options.error_frame_limit
+        # more than the limit within one second (real time: some may have come before the
+        # trial began, so the trial's own count can be lower on a busy machine)
+        within = int(re.match(r"(\d+) error frames within 1 s", fault.message).group(1))
+        assert within > r.driver.options.error_frame_limit, fault.message
+        assert result.diagnostics["error_frames"] > 0
     finally:
         r.close()
 
@@ -293,6 +302,7 @@ def test_an_exception_in_the_host_loop_is_a_fault_not_silence(realtime: bool,
         r.close()
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 def test_a_stalled_host_loop_is_caught_by_the_watchdog_in_time(
         monkeypatch: pytest.MonkeyPatch) -> None:
@@ -394,8 +404,9 @@ def _device_times_out(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
         monitor.close()
 
 
-@pytest.mark.parametrize("patient", [True, pytest.param(False, marks=pytest.mark.slow)],
-                         ids=["patient", "in_time"])
+@pytest.mark.parametrize("patient", [
+    True, pytest.param(False, marks=[pytest.mark.slow, pytest.mark.alone])],
+    ids=["patient", "in_time"])
 def test_a_device_that_does_not_enable_is_a_fault(patient: bool) -> None:
     rig = Rig(realtime=True, patient=patient)  # (a real-time device streams disabled)
     try:
@@ -426,6 +437,31 @@ def test_the_device_times_out_without_a_host_heartbeat(realtime: bool) -> None:
 
 
 # -- lock-step: simulated time is not wall time --------------------------------------------
+def test_in_lockstep_a_device_starved_for_a_while_is_not_taken_for_a_silent_one(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The device gets no CPU for 0.8 s mid-trial, with the dropped-frames test's 2-ms
+    waits: asked again with doubling waits, it is asked 8 times meanwhile, not the 11
+    periods that make the 0.1-s state timeout. With waits growing by 2 ms, 0.11 s of
+    starvation made the fault (CI, saturated)."""
+    original_tick = SimulatedFirmware._tick
+    stalled: list[bool] = []
+
+    def tick(self: SimulatedFirmware) -> None:
+        if self.enabled and self.legs is not None and self.tick_count == 40 and not stalled:
+            stalled.append(True)
+            time.sleep(0.8)
+        original_tick(self)
+
+    monkeypatch.setattr(SimulatedFirmware, "_tick", tick)
+    rig = Rig(realtime=False, lockstep_wait_s=0.002)
+    try:
+        result = rig.driver.run_trial(command(1.0))
+        assert stalled and result.completed and not rig.faults, rig.faults
+        assert result.diagnostics["resyncs"] >= 1
+    finally:
+        rig.close()
+
+
 def stalls(monkeypatch: pytest.MonkeyPatch, stall_s: float) -> list[str]:
     """Stall the host loop and the simulated device, each for ``stall_s`` of wall time,
     several times a trial (longer than every timeout); returns what stalled, in order."""

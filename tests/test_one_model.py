@@ -5,8 +5,9 @@
   safety envelope's ramp) on the same poses;
 * the open-loop plant API, fed the closed loop's torques, walks the closed loop's poses;
 * ``device=sim`` and ``device=exo_h3`` (simulated firmware, lock-step) give the same trial
-  costs; told the bus's resolution, the simulator gives the CAN device's samples bit for
-  bit, and the same first generation of a quick day from the command line;
+  costs; in the bus's steps (as ``devices/sim.yaml`` ships it) the simulator gives the CAN
+  device's samples bit for bit, and the same first generation of a quick day from the
+  command line;
 * the default error-rate filter keeps the loop stable at ``K = 400`` for the lightest limbs.
 """
 
@@ -15,19 +16,26 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from hilo_protocol.controller import ControllerSettings, ControllerState
+from hilo_protocol.core_types import TrialCommand
 from hilo_protocol.cost import CostWeights, kept_samples, trial_cost
-from hilo_protocol.drivers.base import DeviceDriver, DeviceLimits, TrialCommand
+from hilo_protocol.device_context import DeviceLimits
+from hilo_protocol.drivers.base import DeviceDriver
 from hilo_protocol.drivers.can import CanExoskeleton
+from hilo_protocol.drivers.can.firmware import SimulatedFirmware
+from hilo_protocol.drivers.can.loop import HostLoop, TrialRun
 from hilo_protocol.drivers.safety import SafetyEnvelope
 from hilo_protocol.drivers.sim import STATE_VERSION, SimulatedExoskeleton
 from hilo_protocol.errors import UserError
 from hilo_protocol.reference_path import NORMATIVE_FOURIER, path_from_fourier
+from hilo_protocol.resources import devices_dir
 from hilo_protocol.sim import PathTables, SimState, TrialSimulation, draw_participant
 from tests.can_helpers import DBC, can_context
 from tests.conftest import CLI
@@ -129,6 +137,11 @@ WEIGHTS = CostWeights()
 
 def _cost(driver: DeviceDriver, k: np.ndarray, duration_s: float, seed: int) -> float:
     driver.start_day(1, None)
+    return _trial_cost(driver, k, duration_s, seed)
+
+
+def _trial_cost(driver: DeviceDriver, k: np.ndarray, duration_s: float, seed: int) -> float:
+    """The cost of one trial on ``driver`` as the day stands (no new day first)."""
     result = driver.run_trial(TrialCommand("t", duration_s, k, True, seed))
     assert result.completed, result.fault
     s = result.samples
@@ -154,13 +167,28 @@ def wire_resolution() -> dict[str, float]:
 
 
 WIRE = wire_resolution()
-WIRE_CLI = [f"++device.options.{k}={v}" for k, v in WIRE.items()]
 
 
-def _agreement(points: list[tuple[float, float]], duration_s: float) -> list[float]:
+def shipped_sim_options() -> dict[str, float]:
+    """The shipped simulator profile's options (``devices/sim.yaml``)."""
+    import yaml
+
+    profile = yaml.safe_load((devices_dir() / "sim.yaml").read_text())
+    return dict(profile["options"])
+
+
+def test_the_shipped_simulator_measures_and_applies_in_the_buss_steps() -> None:
+    """``device=sim`` as shipped is ``device=exo_h3`` in lock-step: its steps are the
+    exo_h3 DBC's scales."""
+    options = shipped_sim_options()
+    assert {k: options[k] for k in WIRE} == WIRE
+
+
+def _agreement(points: list[tuple[float, float]], duration_s: float,
+               sim_options: dict[str, float]) -> list[float]:
     context = can_context(seed=1, limit_overrides=PATIENT_LIMITS, **PATIENT_OPTIONS)
     can = CanExoskeleton(context)
-    sim = SimulatedExoskeleton(dataclasses.replace(context, options={}))
+    sim = SimulatedExoskeleton(dataclasses.replace(context, options=sim_options))
     try:
         out = []
         for i, (hip, knee) in enumerate(points):
@@ -173,19 +201,80 @@ def _agreement(points: list[tuple[float, float]], duration_s: float) -> list[flo
         sim.close()
 
 
+def _two_trials_in_a_row() -> tuple[list[float], list[float]]:
+    """Two 2-s trials of one day, the state carried from the first to the second: their
+    costs on the CAN device in lock-step and on the shipped simulator."""
+    context = can_context(seed=1, limit_overrides=PATIENT_LIMITS, **PATIENT_OPTIONS)
+    can = CanExoskeleton(context)
+    sim = SimulatedExoskeleton(dataclasses.replace(context, options=shipped_sim_options()))
+    try:
+        costs = []
+        for driver in (can, sim):
+            driver.start_day(1, None)
+            costs.append([_trial_cost(driver, np.array([[k, k], [50.0, 50.0]]), 2.0, 7 + i)
+                          for i, k in enumerate((100.0, 300.0))])
+    finally:
+        can.close()
+        sim.close()
+    return costs[0], costs[1]
+
+
+def test_a_device_slow_to_settle_hands_the_next_walk_the_state_the_last_ended_in(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A device starved of CPU processes the host's disable 1.5 s late: the next walk
+    still starts from the participant's state at the end of the last (the simulator's two
+    trials cost the same to the bit). A wait that gave up after 1 s built the next walk
+    from the state before the last one (CI, a cost 0.5 % off)."""
+    original = SimulatedFirmware._disable
+
+    def starved(self: SimulatedFirmware) -> None:
+        if self.enabled:
+            time.sleep(1.5)
+        original(self)
+
+    monkeypatch.setattr(SimulatedFirmware, "_disable", starved)
+    can, sim = _two_trials_in_a_row()
+    assert can == sim
+
+
+def test_a_host_loop_slow_to_read_the_trials_end_gives_the_next_trial_its_own_first_sample(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The host loop, starved of CPU, reads the device's answer to a trial's last Sync
+    only 1 s after the trial has ended: it is still that trial's, and the next trial
+    starts at the next walk's first pose (the simulator's two trials to the bit). Read
+    during the next trial, it was taken for that trial's first sample (CI, saturated)."""
+    original = HostLoop.process
+
+    def starved(self: HostLoop, run: TrialRun, tick: Any) -> None:
+        original(self, run, tick)
+        if tick.index >= run.n - 1:
+            time.sleep(1.0)
+
+    monkeypatch.setattr(HostLoop, "process", starved)
+    can, sim = _two_trials_in_a_row()
+    assert can == sim
+
+
 def test_sim_and_can_give_the_same_trial_costs() -> None:
-    """The few corners of the box; the slow test below covers 21 points."""
-    errors = _agreement([(0.0, 0.0), (400.0, 400.0), (200.0, 100.0)], 3.0)
-    assert max(errors) < 0.01, errors
+    """The few corners of the box, the shipped simulator and an exact one; the slow test
+    below covers 21 points."""
+    points = [(0.0, 0.0), (400.0, 400.0), (200.0, 100.0)]
+    assert max(_agreement(points, 3.0, shipped_sim_options())) == 0.0
+    exact = _agreement(points, 3.0, {})
+    assert max(exact) < 0.01, exact
 
 
 @pytest.mark.slow
 def test_sim_and_can_give_the_same_trial_costs_over_the_box() -> None:
+    """21 stiffnesses spanning the box, K = 0 and 400 among them: the shipped simulator
+    costs what the CAN device costs (to the bit), an exact one within 1 %."""
     rng = np.random.default_rng(13)
     points = [(0.0, 0.0), (400.0, 400.0), (0.0, 400.0), (400.0, 0.0), (200.0, 200.0)]
     points += [(float(h), float(k)) for h, k in rng.uniform(0.0, 400.0, (16, 2))]
-    errors = _agreement(points, 8.0)
-    assert len(points) >= 20 and max(errors) < 0.01, errors
+    assert len(points) >= 20
+    assert max(_agreement(points, 8.0, shipped_sim_options())) == 0.0
+    exact = _agreement(points, 8.0, {})
+    assert max(exact) < 0.01, exact
 
 
 @pytest.mark.parametrize("hip, knee", [(400.0, 400.0), (0.0, 0.0), (330.0, 70.0)])
@@ -259,19 +348,19 @@ SHORT = ["protocol.familiarisation.duration_s=4", "protocol.optimisation.trial_s
 
 @pytest.mark.slow
 def test_a_first_generation_is_the_same_on_sim_and_can(cli: CLI) -> None:
-    """With the bus's resolution (``device.options`` of the sim driver). Without it S1's
-    trial at K_knee = 400 differs by 1.8-6.5 %: there the loop saturates and chatters
-    (B = 10·√K through the 8 Hz filter), and a 10⁻⁶ relative change of the dead band
-    alone moves the trial's cost by 3 % on device=sim; the bus's 10⁻⁴ rad steps are far
-    more than that."""
-    sim = np.array(_first_generation(cli, "sim", *SHORT, *WIRE_CLI))
+    """``device=sim`` as shipped (the bus's steps, ``devices/sim.yaml``) against
+    ``device=exo_h3``. An exact simulator differs at S1's K_knee = 400 by 1.8-6.5 %:
+    there the loop saturates and chatters (B = 10·√K through the 8 Hz filter), and a
+    10⁻⁶ relative change of the dead band alone moves the trial's cost by 3 % on
+    device=sim; the bus's 10⁻⁴ rad steps are far more than that."""
+    sim = np.array(_first_generation(cli, "sim", *SHORT))
     can = np.array(_first_generation(cli, "exo_h3", *SHORT))
     assert np.all(np.abs(can - sim) / sim < 0.01), (sim, can)
 
 
 @pytest.mark.slow
 def test_a_first_generation_of_a_quick_day_is_the_same_on_sim_and_can(cli: CLI) -> None:
-    sim = np.array(_first_generation(cli, "sim", *WIRE_CLI))
+    sim = np.array(_first_generation(cli, "sim"))
     can = np.array(_first_generation(cli, "exo_h3"))
     assert np.all(np.abs(can - sim) / sim < 0.01), (sim, can)
 
@@ -298,3 +387,29 @@ def test_a_can_journal_of_the_former_firmware_participant_is_refused_in_one_line
         assert driver.state()["firmware_model"] == 2
     finally:
         driver.close()
+
+
+# -- the steps are part of a study's configuration -----------------------------------------
+def test_a_study_resumed_with_other_steps_is_a_configuration_change(tmp_path: Path) -> None:
+    """Resuming a simulated study with other steps changes its participant: refused with
+    the keys named (engine/drift.py), unless accepted; a study begun before the steps
+    existed was exact and resumes with both 0 as before."""
+    from hilo_protocol.engine.drift import diff_settings, optimisation_settings
+    from tests.test_engine import app_for
+
+    def settings(*overrides: str) -> dict:
+        app = app_for(tmp_path, "device.driver=sim", *overrides)
+        return optimisation_settings(app, PATH, SimulatedExoskeleton.outcome_options)
+
+    shipped = settings()
+    exact = settings(*(f"++device.options.{k}=0.0" for k in WIRE))
+    assert diff_settings(exact, shipped) == [
+        "device.options.angle_resolution_rad: 0.0 → 0.0001",
+        "device.options.torque_resolution_nm: 0.0 → 0.01"]
+    before_steps = {k: v for k, v in exact.items() if not k.startswith("device.options.")}
+    assert diff_settings(before_steps, exact) == []
+    assert diff_settings(before_steps, shipped) == [
+        "device.options.angle_resolution_rad: <absent> → 0.0001",
+        "device.options.torque_resolution_nm: <absent> → 0.01"]
+    assert not any(k.startswith("device.options.")
+                   for k in optimisation_settings(app_for(tmp_path), PATH))  # no such driver

@@ -33,7 +33,7 @@ from hilo_protocol.drivers.base import (
     TrialResult,
 )
 from hilo_protocol.drivers.can.control import HostController
-from hilo_protocol.drivers.can.firmware import SimulatedFirmware
+from hilo_protocol.drivers.can.firmware import SETTLE_GUARD_S, SimulatedFirmware, settle
 from hilo_protocol.drivers.can.layout import Layout
 from hilo_protocol.drivers.can.loop import HostLoop, TrialRun
 from hilo_protocol.drivers.can.options import CanOptions, Isolation, parse_options
@@ -306,7 +306,13 @@ class CanExoskeleton(DeviceDriver):
         """Zero torque and disable after a trial; the simulated firmware settles."""
         self._safe_state()
         if self.firmware is not None:
-            self.firmware.wait_idle(1.0)
+            settle(self.firmware, self._safe_state)
+        # lock-step: the device's answer to the last Sync is read before the next trial
+        # (a fault ends the trial anyway; a stuck loop is the watchdog's)
+        if (self.lockstep and self.safety.state == SafetyState.armed
+                and self.loop.thread.is_alive() and not self.loop.drain(SETTLE_GUARD_S)):
+            log.warning("the CAN host loop did not read the frames of the trial's end within "
+                        "%g s", SETTLE_GUARD_S)
 
     def _safe_state(self) -> None:
         """Zero torque (Enable=0) on every joint, then disable; from any thread.

@@ -31,7 +31,8 @@ import logging
 import math
 import threading
 import time
-from typing import Any
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import can
 import numpy as np
@@ -151,6 +152,10 @@ class SimulatedFirmware:
     def wait_idle(self, timeout: float = 1.0) -> bool:
         """Wait until the device has processed a disable (its walk's state is final)."""
         return self._idle.wait(timeout)
+
+    def is_alive(self) -> bool:
+        """Whether the device's thread still answers frames."""
+        return self.thread.is_alive()
 
     def press_estop(self) -> None:
         """The device's emergency-stop button."""
@@ -399,3 +404,36 @@ class SimulatedFirmware:
             _, _, msg = heapq.heappop(self._delayed)
             if not self.silent:
                 self._put(msg)
+
+
+class _Settling(Protocol):
+    def wait_idle(self, timeout: float = 1.0) -> bool: ...
+
+    def is_alive(self) -> bool: ...
+
+
+#: After a trial, how long the simulated device gets to process the host's disable
+#: before it is sent again (wall seconds), and the longest wait in all: a hang guard, not
+#: a deadline. The walk's state is final only once the device has processed the disable,
+#: and the next walk (:meth:`SimulatedFirmware.prepare_trial`), a rest and a new day start
+#: from it; a busy machine must only delay that (a wait that gave up after 1 s let a
+#: starved device's late disable overwrite the state set meanwhile: CI, a lock-step
+#: trial's cost differed from the simulator's by 0.5 %).
+SETTLE_RESEND_S = 0.25
+SETTLE_GUARD_S = 30.0
+
+
+def settle(firmware: _Settling, disable_again: Callable[[], None] | None = None) -> bool:
+    """Wait until the simulated device has processed the disable after a trial, sending it
+    again every :data:`SETTLE_RESEND_S` (``disable_again``: a frame may have been dropped);
+    False, with a warning, if it has not within :data:`SETTLE_GUARD_S` or its thread or
+    process has ended."""
+    deadline = time.monotonic() + SETTLE_GUARD_S
+    while not firmware.wait_idle(SETTLE_RESEND_S):
+        if time.monotonic() >= deadline or not firmware.is_alive():
+            log.warning("the simulated device did not process the disable within %g s; "
+                        "its participant's state may be stale", SETTLE_GUARD_S)
+            return False
+        if disable_again is not None:
+            disable_again()
+    return True

@@ -45,6 +45,7 @@ from hilo_protocol.drivers.base import (
     TrialCommand,
     TrialResult,
 )
+from hilo_protocol.drivers.can.firmware import settle
 from hilo_protocol.drivers.can.options import CanOptions, parse_options
 from hilo_protocol.drivers.can.process import device_main, fault_from_dict, loop_main
 from hilo_protocol.drivers.can.ring import SampleRing
@@ -122,6 +123,10 @@ class FirmwareClient:
     def wait_idle(self, timeout: float = 1.0) -> bool:
         """As :meth:`SimulatedFirmware.wait_idle`."""
         return bool(self.call("wait_idle", timeout))
+
+    def is_alive(self) -> bool:
+        """Whether the device's process still runs."""
+        return self.process.is_alive()
 
     def stop(self) -> None:
         """Stop the device's process."""
@@ -321,7 +326,7 @@ class IsolatedCan(DeviceDriver):
         if isinstance(result, tuple):  # the loop's process died during the trial
             raise TrialAborted(f"the host loop's process ended ({result[1]})")
         if self.firmware is not None:
-            self.firmware.wait_idle(1.0)
+            settle(self.firmware)  # (the loop's process sent the disable)
         loop_counters = {key: result.diagnostics.get(key, 0)
                          for key in self.safety.counters.to_dict()}
         for key, value in loop_counters.items():  # the loop's envelope counted these
@@ -388,6 +393,11 @@ class IsolatedCan(DeviceDriver):
             if process.is_alive():
                 process.kill()
             process.join(5.0)
+            reader = getattr(self, "_reader", None)
+            if reader is not None and reader is not threading.current_thread():
+                # the loop's end of the pipe is gone: the reader meets its EOF and ends;
+                # closing the pipe under a reader mid-recv broke it (TypeError, CI)
+                reader.join(5.0)
             self._conn.close()
         if self.firmware is not None:
             self.firmware.stop()

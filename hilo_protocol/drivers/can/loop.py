@@ -25,11 +25,11 @@ Time. In real time every timeout is in wall seconds. In lock-step the host steps
 simulated device, so its timeouts are in device time (:class:`DeviceTime`): the periods
 the host has asked the device for. A busy machine slows host and device alike and trips
 nothing; a device that does not answer still does, after the same number of periods as in
-real time. The waits before asking again are wall time — ``lockstep_wait_s``, one more
-each time in a row the device did not answer, so a device starved of CPU for a while is
-not mistaken for a silent one — and they only ever ask again: in lock-step a tick is not
-closed while one of its joints' frames is missing but asked for again, so the samples
-never depend on the machine's speed.
+real time. The waits before asking again are wall time — ``lockstep_wait_s``, doubled
+each time in a row the device did not answer (up to :data:`LOCKSTEP_WAIT_MAX_S`), so a
+device starved of CPU for a while is not mistaken for a silent one — and they only ever
+ask again: in lock-step a tick is not closed while one of its joints' frames is missing
+but asked for again, so the samples never depend on the machine's speed.
 """
 
 from __future__ import annotations
@@ -55,6 +55,9 @@ log = logging.getLogger(__name__)
 
 #: Longest the loop blocks in ``recv`` (it feeds the watchdog each iteration).
 POLL_S = 0.005
+#: Lock-step: the longest the host waits (wall seconds) before asking a device that has not
+#: answered again (the wait doubles from ``lockstep_wait_s`` up to this).
+LOCKSTEP_WAIT_MAX_S = 0.5
 #: Timeouts compare with this slack, so that device time (a whole number of periods)
 #: reaches a timeout of a whole number of periods exactly, not by rounding.
 TIME_EPS = 1e-9
@@ -293,6 +296,9 @@ class HostLoop:
         #: Lock-step: requests in a row the device has not answered (each waits longer).
         self.unanswered = 0
         self._stop = threading.Event()
+        #: Between trials: callers waiting for the loop to handle every frame received.
+        self._drains: list[threading.Event] = []
+        self._drains_lock = threading.Lock()
         self.thread = threading.Thread(target=self._main, name="hilo-can-loop", daemon=True)
 
     # -- life ---------------------------------------------------------------------------
@@ -318,6 +324,32 @@ class HostLoop:
             self.device_time.step()
         self.driver.send_control(enable=True, run=run)
 
+    def drain(self, timeout: float) -> bool:
+        """Between trials: wait until the loop has handled every frame received so far.
+
+        Lock-step: the device answers a trial's last Sync with one more set of joint
+        states. Once the device has processed the disable after it (the driver waits for
+        that), the set is in the host's receive queue, but a loop starved of CPU may not
+        have read it; read during the next trial, it would be taken for that trial's first
+        sample (same counter as the device's answer to the enable). False if the loop did
+        not get to it within ``timeout`` (wall seconds, a hang guard) or is not running.
+        """
+        if not self.thread.is_alive():
+            return False
+        done = threading.Event()
+        with self._drains_lock:
+            self._drains.append(done)
+        return done.wait(timeout)
+
+    def _drain_received(self) -> None:
+        """Handle every frame already received (never waits), then release the callers."""
+        with self._drains_lock:
+            waiting, self._drains = self._drains, []
+        while (msg := self.recv(0.0)) is not None:
+            self.dispatch(msg, time.perf_counter())
+        for done in waiting:
+            done.set()
+
     def end(self) -> TrialRun | None:
         """Take the trial back; from now on the loop sends no command for it."""
         run, self.run = self.run, None
@@ -334,6 +366,8 @@ class HostLoop:
                 if msg is not None:
                     self.dispatch(msg, now)
                 self.on_time(now)
+                if self._drains:
+                    self._drain_received()
         except Exception as exc:
             log.exception("the CAN host loop crashed")
             self.driver.safety.trip(Fault(FaultKind.loop_crashed,
@@ -536,8 +570,20 @@ class HostLoop:
 
     @property
     def _wait(self) -> float:
-        """How long to wait for the device before going on (lock-step: asking again)."""
-        return self.deadline * (1 + self.unanswered) if self.lockstep else self.deadline
+        """How long to wait for the device before going on (lock-step: asking again).
+
+        Lock-step: ``lockstep_wait_s``, doubled each time in a row the device did not
+        answer, up to :data:`LOCKSTEP_WAIT_MAX_S`. Each request asked again is a period of
+        device time, so a device starved of CPU must not be asked too often: with waits
+        growing by ``lockstep_wait_s`` (2 ms in a fault test) a device silent for 0.11 s
+        of wall time made the 0.1-s state timeout (CI, saturated); doubled, it takes about
+        2 s. A device that never answers is still a fault after the same number of
+        periods, later in wall time.
+        """
+        if not self.lockstep:
+            return self.deadline
+        grown = self.deadline * 2.0 ** min(self.unanswered, 30)
+        return max(self.deadline, min(grown, LOCKSTEP_WAIT_MAX_S))
 
     @property
     def _unit(self) -> str:
