@@ -304,6 +304,7 @@ def test_cost_and_validation_figures_have_every_element(study_dir: Path) -> None
     assert len([a for a in fig.axes if a.get_visible()]) == 3
 
 
+@pytest.mark.slow
 def test_cli_writes_the_report_folder(study_dir: Path, tmp_path: Path,
                                       capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "report"
@@ -328,6 +329,7 @@ def test_cli_writes_the_report_folder(study_dir: Path, tmp_path: Path,
     assert "two-way controller: F(2, 4)" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_one_participant_gets_a_reduced_report(study_dir: Path, tmp_path: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.run([str(study_dir / "S1"), "--out", str(tmp_path / "r")]) == 0
@@ -338,6 +340,7 @@ def test_one_participant_gets_a_reduced_report(study_dir: Path, tmp_path: Path,
     assert (tmp_path / "r" / "figures" / "convergence_S1.png").is_file()
 
 
+@pytest.mark.slow
 def test_day_one_only_runs_the_one_way_anova(tmp_path: Path) -> None:
     study = _run_study(tmp_path / "data", ["S1", "S2", "S3"], [1])
     result = analyse(load_study(study))

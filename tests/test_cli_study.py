@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 
+import pytest
+
 from tests.conftest import CLI
 
 
@@ -12,6 +14,7 @@ def table(cli: CLI, pid: str) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.slow
 def test_paper_protocol_two_days_then_reproducible(cli: CLI) -> None:
     for day in (1, 2):
         run = cli.run("+participant=S1", f"day={day}")

@@ -63,6 +63,7 @@ class TestCanRealtime(CanConformance):
         return CanExoskeleton(can_context(realtime=True, patient=True, block_s=0.1))
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 class TestCanRealtimeShippedTimings(CanConformance):
     """The same with the shipped profile's timeouts and a tight stop (CI's slow stage)."""
@@ -74,6 +75,7 @@ class TestCanRealtimeShippedTimings(CanConformance):
         return CanExoskeleton(can_context(realtime=True, block_s=0.1))
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 class TestCanIsolated(DriverConformance):
     """The CAN driver with its loop in a process of its own (real time, the default there)

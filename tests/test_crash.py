@@ -37,6 +37,7 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     return (study(cli) / "trials.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_random_kills_over_both_days_end_as_an_uninterrupted_run(tmp_path: Path,
                                                                   reference: bytes) -> None:
     def folder(n: int) -> CLI:
@@ -71,6 +72,8 @@ def test_sigint_stops_safely_and_resumes(cli: CLI, reference: bytes) -> None:
     check_study(study(cli), reference)
 
 
+@pytest.mark.slow  # real time: once (CI, every core saturated) the session had not ended
+@pytest.mark.alone  # 60 s after its SIGTERM — like test_feedback's Ctrl-C: cause not found
 def test_sigterm_is_a_graceful_stop_too(cli: CLI) -> None:
     proc = cli.popen("+participant=S1", "day=1", *SHORT, "realtime=true")
     journal = study(cli) / "journal.jsonl"

@@ -140,6 +140,7 @@ def validator() -> list[str]:
     return [found]
 
 
+@pytest.mark.slow
 def test_bids_dataset_passes_the_validator(exported: dict[str, tuple[Path, Run]]) -> None:
     out, _ = exported["bids"]
     done = subprocess.run([*validator(), "--format", "json", "--max-rows", "-1", str(out)],
@@ -152,6 +153,7 @@ def test_bids_dataset_passes_the_validator(exported: dict[str, tuple[Path, Run]]
     assert sorted(summary["subjects"]) == ["S1", "S2", "S3"] and summary["modalities"] == ["motion"]
 
 
+@pytest.mark.slow
 def test_bids_layout_and_participants(exported: dict[str, tuple[Path, Run]]) -> None:
     out, _ = exported["bids"]
     description = json.loads((out / "dataset_description.json").read_text())
@@ -170,6 +172,7 @@ def test_bids_layout_and_participants(exported: dict[str, tuple[Path, Run]]) -> 
                                                      "recordings/d1-session02.mcap"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("pid", ["S1", "S2", "S3"])
 def test_bids_samples_and_events_round_trip(study: CLI, exported: dict[str, tuple[Path, Run]],
                                             pid: str) -> None:
@@ -218,6 +221,7 @@ def test_bids_samples_and_events_round_trip(study: CLI, exported: dict[str, tupl
 
 
 # -- OpenSim ----------------------------------------------------------------------------
+@pytest.mark.slow
 def test_opensim_angles_and_torques_round_trip(study: CLI,
                                                exported: dict[str, tuple[Path, Run]]) -> None:
     out, _ = exported["opensim"]
@@ -242,6 +246,7 @@ def test_opensim_angles_and_torques_round_trip(study: CLI,
 
 
 # -- tidy CSV ---------------------------------------------------------------------------
+@pytest.mark.slow
 def test_csv_one_row_per_sample_with_units(study: CLI,
                                            exported: dict[str, tuple[Path, Run]]) -> None:
     out, _ = exported["csv"]
@@ -267,6 +272,7 @@ def test_csv_one_row_per_sample_with_units(study: CLI,
 
 
 # -- a killed session --------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_killed_session_exports_what_it_holds_and_says_what_is_missing(
         study: CLI, exported: dict[str, tuple[Path, Run]]) -> None:
     _, run = exported["csv"]
@@ -287,6 +293,7 @@ def test_a_killed_session_exports_what_it_holds_and_says_what_is_missing(
     assert s3 == ["d1-bout1-trial2-attempt1-aborted.csv", "d1-bout1-trial2.csv"]
 
 
+@pytest.mark.slow
 def test_a_recording_cut_mid_chunk_exports_as_far_as_it_reads(study: CLI,
                                                                tmp_path: Path) -> None:
     """A file torn anywhere (a power cut mid-write): the whole chunks before the cut are
@@ -327,6 +334,7 @@ def test_recordings_of_format_1_export_alike(tmp_path: Path) -> None:
                               trial.angle[:, 0, 0])
 
 
+@pytest.mark.slow
 def test_an_output_folder_that_cannot_be_made_is_exit_4(study: CLI, tmp_path: Path) -> None:
     (tmp_path / "file").write_text("in the way")
     done = export(tmp_path, "csv", str(study.participant("S1", "quick")), "--out",
@@ -344,6 +352,7 @@ def one_line_error(run: Run, *words: str) -> None:
         assert word in run.stderr, run.stderr
 
 
+@pytest.mark.slow
 def test_mistakes_are_one_line_and_exit_2(study: CLI, tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
     (tmp_path / "unrecorded" / "P1").mkdir(parents=True)  # as after record=false
@@ -361,6 +370,7 @@ def test_mistakes_are_one_line_and_exit_2(study: CLI, tmp_path: Path) -> None:
     assert not (tmp_path / "export").exists()
 
 
+@pytest.mark.slow
 def test_a_non_empty_output_folder_is_replaced_only_with_force(study: CLI,
                                                                tmp_path: Path) -> None:
     out = tmp_path / "out"

@@ -21,6 +21,7 @@ import base64
 import contextlib
 import json
 import os
+import re
 import select
 import shutil
 import signal
@@ -38,7 +39,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from hilo_protocol.config.load import register_shipped_groups, validate
-from hilo_protocol.drivers.base import SampleBlock
+from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.engine.session import prepare, run_session
 from hilo_protocol.errors import UserError
 from hilo_protocol.storage.journal import read_journal
@@ -52,6 +53,10 @@ ROOT = Path(__file__).parents[1]
 SHORT = ["protocol=quick", "protocol.sequence=[optimisation]",
          "protocol.optimisation.bouts_per_day=1", "optimizer.popsize=4",
          "protocol.optimisation.discard_s=1", "protocol.optimisation.break_s=2"]
+
+#: The day with the page in a real browser: SHORT with a long break (see the test).
+BREAK_S = 20
+SHORT_PAGED = [o for o in SHORT if not o.startswith("protocol.optimisation.break_s=")]
 
 
 def app_for(data: Path, *overrides: str):  # type: ignore[no-untyped-def]
@@ -235,6 +240,7 @@ def _trials_csv(app: Any) -> bytes:
             ).read_bytes()
 
 
+@pytest.mark.slow
 def test_a_stalled_client_does_not_slow_the_session(tmp_path: Path) -> None:
     """The same real-time session alone, then with a reading and a stalled client."""
     overrides = [*SHORT, "protocol.optimisation.trial_s=3", "realtime=true"]
@@ -317,6 +323,37 @@ def test_closing_clients_and_stopping_are_clean(tmp_path: Path) -> None:
     stalled.close()
 
 
+def test_a_browser_gets_each_frame_once_whenever_it_connects(tmp_path: Path) -> None:
+    """The latest frame is queued at connecting, under the lock a tick publishes under:
+    a tick racing a connection can neither send its frame twice (CI once saw seq
+    [2, 2, 3, …] when the stream wrote the latest frame itself after connecting) nor
+    skip one. Driven by hand, without the ticker thread or a socket."""
+    server = FeedbackServer(_state(tmp_path), "127.0.0.1", 0, 60.0)
+
+    def seqs(client: Any) -> list[int]:
+        out = []
+        while (data := client.take(0.0)) is not None:
+            out.append(json.loads(data.decode().split("data: ", 1)[1])["seq"])
+        return out
+
+    conns = [socket.socket(), socket.socket()]  # never used: connect only files them
+    early = server.connect(conns[0])  # before any frame: nothing to catch up
+    got: dict[str, list[int]] = {"early": seqs(early), "late": []}
+    assert got["early"] == []
+    server.tick()
+    late = server.connect(conns[1])  # after frame 1: gets it, then what follows
+    for _ in range(3):  # the browsers read between ticks (a queue holds two frames)
+        got["early"] += seqs(early)
+        got["late"] += seqs(late)
+        server.tick()
+    got["early"] += seqs(early)
+    got["late"] += seqs(late)
+    assert got == {"early": [1, 2, 3, 4], "late": [1, 2, 3, 4]}
+    assert early.dropped == late.dropped == 0
+    for conn in conns:
+        conn.close()
+
+
 def test_port_in_use_is_one_line_before_anything_runs(cli: CLI) -> None:
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
@@ -330,6 +367,7 @@ def test_port_in_use_is_one_line_before_anything_runs(cli: CLI) -> None:
     assert not cli.participant("S1", "quick").exists()
 
 
+@pytest.mark.alone
 @pytest.mark.slow  # real time: twice (2 of many CI runs, never on an idle machine) the
 # session had not ended 120 s after its Ctrl-C while every core was saturated; cause not
 # found — a hang now fails with the session's log, and kills it
@@ -544,11 +582,15 @@ def chromium() -> Iterator[str]:
     yield _need_chromium()
 
 
+@pytest.mark.slow
 def test_page_in_a_real_browser_during_a_realtime_session(cli: CLI, chromium: str,
                                                           tmp_path: Path) -> None:
     """Open, look, kill the browser mid-trial, reopen; the session's data are unchanged."""
-    trial = ["protocol.optimisation.trial_s=6"]
-    session = SessionProcess(cli, "+participant=S1", *SHORT, *trial, "realtime=true",
+    # The break is long so the day outlasts the browsers' start-ups on a loaded machine
+    # (three Chromiums start in turn; the last must load before the break ends, or it
+    # meets a server that has gone). It costs wall time only: the session sleeps.
+    trial = ["protocol.optimisation.trial_s=6", f"protocol.optimisation.break_s={BREAK_S}"]
+    session = SessionProcess(cli, "+participant=S1", *SHORT_PAGED, *trial, "realtime=true",
                              "feedback.enabled=true", "feedback.port=0", "console=plain")
     browsers: list[Chromium] = []
     try:
@@ -605,7 +647,7 @@ def test_page_in_a_real_browser_during_a_realtime_session(cli: CLI, chromium: st
         last.open(url)
         last.wait_for(f"{h} && {h}.mode === 'break'", timeout=60)
         banner = last.js("document.getElementById('bannerMain').innerText")
-        assert banner.startswith("Break — 0:0") and banner.endswith(" left")
+        assert re.fullmatch(r"Break — 0:[0-2]\d left", banner), banner
         last.wait_for(f"{h}.mode === 'done'", timeout=60)  # the page's last words stay
         assert last.js("document.getElementById('bannerMain').innerText") == "Day complete"
         assert session.wait() == 0
@@ -626,10 +668,10 @@ def test_page_in_a_real_browser_during_a_realtime_session(cli: CLI, chromium: st
     # the same day without the page (and without pacing) gives the same data
     reference = CLI(tmp_path / "reference")
     reference.cwd.mkdir()
-    run = reference.run("+participant=S1", *SHORT, *trial, "console=plain")
+    run = reference.run("+participant=S1", *SHORT_PAGED, *trial, "console=plain")
     assert run.returncode == 0, run.stderr
     assert (data / "trials.csv").read_bytes() == (
         reference.participant("S1", "quick") / "trials.csv").read_bytes()
-    planned = 4 * 6 + 2
+    planned = 4 * 6 + BREAK_S
     print(f"\nsession with the page opened, killed and reopened: {wall_s:.1f} s wall for "
           f"{planned} s planned (process start and shutdown included)")

@@ -704,6 +704,7 @@ def test_the_feedback_page_at_lab_screen_sizes(tmp_path: Path, size: tuple[int, 
         server.stop()
 
 
+@pytest.mark.alone
 @pytest.mark.slow  # a real-time day in a pseudo-terminal: about 20 s
 def test_the_summary_after_a_resize_fits_the_new_width(cli: CLI) -> None:
     """A terminal made narrower mid-session: the screen follows, the summary fits it."""

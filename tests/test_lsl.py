@@ -125,6 +125,7 @@ def journal_second(event: dict) -> float:
     return datetime.strptime(event["time"], "%Y-%m-%dT%H:%M:%S%z").timestamp()
 
 
+@pytest.mark.slow
 def test_every_journal_event_is_a_marker_in_order_on_the_journal_clock(
         cli: CLI, lsl_env: dict[str, str]) -> None:
     run, pid, markers, _samples = run_streamed(cli, lsl_env)
@@ -157,6 +158,7 @@ def test_every_journal_event_is_a_marker_in_order_on_the_journal_clock(
           f"µs; wall − LSL drift over the session {drift * 1e6:.1f} µs")
 
 
+@pytest.mark.slow
 def test_the_samples_stream_carries_every_sample_of_every_trial(
         cli: CLI, lsl_env: dict[str, str]) -> None:
     run, pid, _markers, samples = run_streamed(cli, lsl_env, "record=false")

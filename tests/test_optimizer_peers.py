@@ -46,6 +46,10 @@ VARIANTS = {
     "tpe-startup3": OptimizerSettings(name="tpe", startup_trials=3),
 }
 variant = pytest.mark.parametrize("key", sorted(VARIANTS))
+#: The same, TPE's (optuna's sampler: about 12 s each) among the slow tests.
+variant_tpe_slow = pytest.mark.parametrize("key", [
+    pytest.param(k, marks=pytest.mark.slow) if VARIANTS[k].name == "tpe" else k
+    for k in sorted(VARIANTS)])
 
 
 def noisy_quadratic(rng: np.random.Generator) -> Callable[[Candidate], float]:
@@ -163,7 +167,7 @@ def optimised(distances: np.ndarray) -> bool:
     return bool(np.sum(distances < 0.5 * start) >= 18 and np.median(distances) < 0.25 * start)
 
 
-@variant
+@variant_tpe_slow
 def test_mean_approaches_the_optimum_of_a_noisy_quadratic_in_ten_generations(key: str) -> None:
     s = VARIANTS[key]
     assert optimised(final_distances(s, blind=False))
@@ -350,6 +354,7 @@ SHORT = ["protocol=quick", "protocol.optimisation.trial_s=10", "protocol.optimis
 CONFIGS = {"cmaes_noise": "pycma_noise", "tpe": "tpe"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(CONFIGS))
 def test_cli_study_runs_and_resumes_after_kills_to_the_same_table(tmp_path: Path,
                                                                   name: str) -> None:

@@ -163,6 +163,7 @@ def _as_before_pinning(journal: Path) -> None:
     journal.write_bytes(b"".join(lines))
 
 
+@pytest.mark.slow
 def test_a_journal_of_a_relative_path_keeps_resuming_from_its_folder(lab: Lab) -> None:
     lab.start_and_crash()
     _as_before_pinning(lab.folder / "journal.jsonl")

@@ -44,6 +44,7 @@ def rehearsal(tmp_path_factory) -> Path:
     return root
 
 
+@pytest.mark.slow
 def test_runs_are_found_with_their_optimiser_and_config(rehearsal: Path) -> None:
     runs = find_runs(rehearsal / "rh")
     assert sorted({r.label for r in runs}) == ["cmaes/paper", "surrogate"]
@@ -56,6 +57,7 @@ def test_runs_are_found_with_their_optimiser_and_config(rehearsal: Path) -> None
     assert np.array_equal(by["cmaes/paper", "S1"].stiffness, by["surrogate", "S1"].stiffness)
 
 
+@pytest.mark.slow
 def test_report_scores_every_optimiser_on_the_same_participants(rehearsal: Path) -> None:
     out = rehearsal / "report"
     done = rehearse(rehearsal, "rh", "--evaluations", "14", "28", "--participants", "3",
@@ -91,6 +93,7 @@ def test_report_scores_every_optimiser_on_the_same_participants(rehearsal: Path)
     assert "validation power · surrogate" in done.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("args", "message"), [
     (["nowhere"], "nowhere: no such folder"),
     (["empty"], "no participant folders"),
@@ -144,6 +147,7 @@ def test_validation_differences_pair_conditions_within_a_round() -> None:
     assert diffs.values[0].tolist() == [-1.0, -0.5]
 
 
+@pytest.mark.slow
 def test_record_false_writes_no_recording_and_changes_nothing_else(cli) -> None:
     args = ["+participant=S2", "protocol=quick", "day=1"]
     assert cli.run(*args, "data_dir=with").returncode == 0

@@ -71,6 +71,7 @@ def one_at_a_time(tmp_path_factory: pytest.TempPathFactory) -> CLI:
     return cli
 
 
+@pytest.mark.slow
 def test_joblib_multirun_two_workers_equals_one_at_a_time(cli: CLI,
                                                           one_at_a_time: CLI) -> None:
     run = cli.run("--multirun", *JOBLIB2, *VIRTUAL, "participant.seed=range(1,4)", "day=all",
@@ -103,6 +104,7 @@ def test_joblib_multirun_two_workers_equals_one_at_a_time(cli: CLI,
     assert "\x1b[" not in run.stderr + run.stdout
 
 
+@pytest.mark.slow
 def test_day_all_equals_day_1_then_day_2(cli: CLI, one_at_a_time: CLI) -> None:
     run = cli.run(*VIRTUAL, "participant.seed=2", "day=all", *QUICK)
     assert run.returncode == 0, run.stderr[-3000:]
@@ -121,6 +123,7 @@ def test_day_all_equals_day_1_then_day_2(cli: CLI, one_at_a_time: CLI) -> None:
     assert (folder(cli, "V2") / "journal.jsonl").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_day_all_resumes_after_a_partial_run(cli: CLI, one_at_a_time: CLI) -> None:
     args = [*VIRTUAL, "participant.seed=3", *QUICK, "day=all"]
     # dies (a power cut) in day 2: day 1 has 20 trials
@@ -147,6 +150,7 @@ def test_a_bad_day_is_one_line(cli: CLI, day: str, shown: str) -> None:
     assert not cli.data.exists()
 
 
+@pytest.mark.slow
 def test_a_participant_in_use_is_refused_and_the_others_run(cli: CLI) -> None:
     busy = folder(cli, "V1")
     busy.mkdir(parents=True)
@@ -164,6 +168,7 @@ def test_a_participant_in_use_is_refused_and_the_others_run(cli: CLI) -> None:
     assert [j["exit_code"] for j in sweep_jobs(cli)] == [2, 0]
 
 
+@pytest.mark.slow
 def test_the_same_participant_twice_in_a_sweep_corrupts_nothing(cli: CLI,
                                                                one_at_a_time: CLI) -> None:
     run = cli.run("--multirun", *JOBLIB2, *VIRTUAL, "participant.seed=1,1", "day=all",
@@ -179,6 +184,7 @@ def test_the_same_participant_twice_in_a_sweep_corrupts_nothing(cli: CLI,
     assert_complete(cli, "V1")
 
 
+@pytest.mark.slow
 def test_submitit_local_runs_two_participants(cli: CLI, one_at_a_time: CLI) -> None:
     run = cli.run("--multirun", "hydra/launcher=submitit_local", *VIRTUAL,
                   "participant.seed=1,2", "day=all", *QUICK)
@@ -190,6 +196,7 @@ def test_submitit_local_runs_two_participants(cli: CLI, one_at_a_time: CLI) -> N
     assert len(logs) == 2 and any("[V2] day 2 complete" in p.read_text() for p in logs)
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 def test_ctrl_c_stops_a_parallel_multirun_safely_and_it_resumes(cli: CLI,
                                                                 one_at_a_time: CLI) -> None:

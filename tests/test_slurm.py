@@ -24,7 +24,7 @@ from tests.conftest import CLI, cli_command
 from tests.slurm_cluster import SlurmCluster
 from tests.test_scale_out import assert_complete, events, folder, trials
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.alone]
 
 QUICK = ["protocol=quick", "day=all"]
 SLURM = ["--multirun", "hydra/launcher=slurm", "+participant=virtual"]

@@ -116,6 +116,7 @@ def test_cli_validates_the_recommendation_and_journals_it(cli) -> None:
     assert told[-1]["recommended"] != told[-1]["mean"]
 
 
+@pytest.mark.slow
 def test_killed_surrogate_study_resumes_to_the_same_trials(cli, tmp_path) -> None:
     reference = type(cli)(tmp_path / "reference")
     reference.cwd.mkdir()

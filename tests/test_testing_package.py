@@ -93,6 +93,7 @@ def test_importing_the_suites_package_does_not_import_pytest() -> None:
     assert result.stdout.strip() == "False"
 
 
+@pytest.mark.slow
 def test_a_lab_runs_both_suites_from_the_unpacked_wheel(wheel: Path, tmp_path: Path) -> None:
     site, lab = tmp_path / "site", tmp_path / "lab"
     zipfile.ZipFile(wheel).extractall(site)

@@ -145,9 +145,7 @@ class _Handler(BaseHTTPRequestHandler):
         client = feedback.connect(self.connection)
         try:
             self.wfile.write(b"retry: 1000\n\n" + sse("path", feedback.state_path))
-            if feedback.latest is not None:
-                self.wfile.write(sse("frame", feedback.latest))
-            while not client.closed:
+            while not client.closed:  # the latest frame first (queued by connect)
                 data = client.take(KEEPALIVE_S)
                 self.wfile.write(data if data is not None else b": keep-alive\n\n")
         except OSError:  # the browser went away, or stopped reading for WRITE_TIMEOUT_S
@@ -286,10 +284,16 @@ class FeedbackServer:
 
     # -- clients -------------------------------------------------------------------------
     def connect(self, conn: socket.socket) -> _Client:
-        """Register a browser's stream."""
+        """Register a browser's stream, the latest frame queued first.
+
+        Under the lock :meth:`tick` publishes a frame under: a browser gets each frame
+        once — the latest at connecting, or from the tick that follows — never twice.
+        """
         client = _Client()
         with self._lock:
             self._clients[client] = conn
+            if self.latest is not None:
+                client.offer(sse("frame", self.latest))
             if self._stopping.is_set():
                 client.close()
         return client
@@ -321,8 +325,8 @@ class FeedbackServer:
     def tick(self, now: float | None = None) -> dict[str, Any]:
         """Build one frame and offer it to every connected browser."""
         frame = self.state.frame(now)
-        self.latest = frame
-        with self._lock:
+        with self._lock:  # with connect's: each browser gets this frame once
+            self.latest = frame
             clients = list(self._clients)
         if clients:
             data = sse("frame", frame)
