@@ -24,6 +24,7 @@ the process exits with the largest exit code of any job.
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import json
 import logging
 import os
@@ -548,6 +549,9 @@ def main() -> None:
     """Console-script entry point."""
     global _MAIN_PID
     _MAIN_PID = os.getpid()
+    # ``kill -USR1 <pid>``: every thread's stack to stderr, the process goes on — what a
+    # session that does not stop is doing (docs/data-layout.md, "A session that hangs")
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     argv = sys.argv[1:]
     if wants_version(argv):
         print(version_line())

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -66,6 +67,23 @@ class CLI:
 
     def participant(self, pid: str, study: str = "hilo-gait-training") -> Path:
         return self.data / study / pid
+
+
+def communicate_or_dump(proc: subprocess.Popen[str], timeout: float) -> tuple[str, str]:
+    """``proc.communicate(timeout)``; a CLI that has not ended by then is asked for every
+    thread's stack (SIGUSR1: the CLI's faulthandler), killed, and fails the test with its
+    stderr and those stacks — a hang says where it hangs."""
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGUSR1)
+        try:
+            _out, err = proc.communicate(timeout=3)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _out, err = proc.communicate()
+        raise AssertionError(f"the CLI had not ended {timeout:g} s on; its stderr, with "
+                             f"every thread's stack at the end:\n{err}") from None
 
 
 @pytest.fixture

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from hilo_protocol.storage.journal import read_journal
-from tests.conftest import CLI
+from tests.conftest import CLI, communicate_or_dump
 from tests.killing import check_study, soak
 
 #: A short study: the paper's structure with short trials (≈ 1 s of CPU per day).
@@ -59,7 +59,7 @@ def test_sigint_stops_safely_and_resumes(cli: CLI, reference: bytes) -> None:
             break
         time.sleep(0.1)
     proc.send_signal(signal.SIGINT)
-    _out, err = proc.communicate(timeout=60)
+    _out, err = communicate_or_dump(proc, 60)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     kinds = [e["event"] for e in read_journal(journal).events]
@@ -82,9 +82,29 @@ def test_sigterm_is_a_graceful_stop_too(cli: CLI) -> None:
             journal.exists() and b"trial_started" in journal.read_bytes()):
         time.sleep(0.1)
     proc.terminate()
-    _out, err = proc.communicate(timeout=60)
+    _out, err = communicate_or_dump(proc, 60)
     assert proc.returncode == 130, err
     assert read_journal(journal).events[-1]["reason"] == "SIGTERM"
+
+
+@pytest.mark.slow  # real time
+@pytest.mark.alone
+def test_sigusr1_prints_every_threads_stack_and_the_session_goes_on(cli: CLI) -> None:
+    """What a session that does not stop is doing: the README's ``kill -USR1``."""
+    proc = cli.popen("+participant=S1", "day=1", *SHORT, "realtime=true")
+    journal = study(cli) / "journal.jsonl"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (
+            journal.exists() and b"trial_started" in journal.read_bytes()):
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGUSR1)
+    time.sleep(1.0)
+    assert proc.poll() is None  # it goes on
+    proc.send_signal(signal.SIGINT)
+    _out, err = communicate_or_dump(proc, 60)
+    assert proc.returncode == 130, err
+    assert "Current thread 0x" in err and "in run_session" in err  # the main thread
+    assert read_journal(journal).events[-1]["reason"] == "SIGINT"
 
 
 def test_second_process_is_refused_with_the_holder(cli: CLI) -> None:

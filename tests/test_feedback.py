@@ -562,7 +562,9 @@ class SessionProcess:
     def wait(self, timeout: float = 120) -> int:
         try:
             code = self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:  # a hang: its log, and nothing left running
+        except subprocess.TimeoutExpired:  # a hang: its log, every thread's stack (the
+            self.proc.send_signal(signal.SIGUSR1)  # CLI's faulthandler), nothing left running
+            time.sleep(2)
             self.proc.kill()
             self.proc.wait()
             self._reader.join(5)
