@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -88,6 +89,54 @@ class SessionInterrupted(BaseException):
     def __init__(self, reason: str) -> None:
         super().__init__(reason)
         self.signal_name = reason
+
+
+#: The stops a signal asked for (their reasons, e.g. ``"SIGTERM"``) that the session has
+#: not acted on yet (:func:`request_stop`).
+_stop_requests: list[str] = []
+
+
+def request_stop(reason: str) -> SessionInterrupted:
+    """Note that a signal asked the session to stop; the exception that says so.
+
+    A signal handler raises this exception wherever the main thread happens to be. Where
+    that is a finaliser (``__del__``, a weakref callback, a generator closed by the garbage
+    collector) Python prints the exception and drops it; where it is code that wraps what
+    it raises (``__set_name__`` while a module is imported, in the first trial: a
+    ``RuntimeError``) a handler for ``Exception`` can swallow it. The request outlives the
+    exception: :func:`raise_pending_stop` raises it again at the engine's next safe point,
+    so a stop is never lost (a lost one left a real-time session running after SIGTERM).
+    """
+    _stop_requests.append(reason)
+    return SessionInterrupted(reason)
+
+
+def raise_pending_stop() -> None:
+    """Raise the :class:`SessionInterrupted` of a stop asked for and not acted on yet.
+
+    Called in the main thread at the engine's safe points (every block of a trial, every
+    poll of a break or a pause); a no-op elsewhere and when no stop is pending.
+    """
+    if _stop_requests and threading.current_thread() is threading.main_thread():
+        raise SessionInterrupted(_stop_requests[0])
+
+
+def stop_handled() -> None:
+    """The session is acting on the stop (or its signal handlers are gone): forget it."""
+    _stop_requests.clear()
+
+
+def interruption_in(exc: BaseException) -> SessionInterrupted | None:
+    """The :class:`SessionInterrupted` ``exc`` is, or was raised from or during, if any
+    (a stop wrapped in another exception is still a stop, never a fault or a bug)."""
+    seen: set[int] = set()
+    current: BaseException | None = exc
+    while current is not None and id(current) not in seen:
+        if isinstance(current, SessionInterrupted):
+            return current
+        seen.add(id(current))
+        current = current.__cause__ or current.__context__
+    return None
 
 
 class TrialRejected(Exception):

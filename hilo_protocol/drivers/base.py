@@ -37,7 +37,7 @@ from hilo_protocol.drivers.safety import (
     Watchdog,
     WatchdogSettings,
 )
-from hilo_protocol.errors import StorageError, TrialRejected
+from hilo_protocol.errors import StorageError, TrialRejected, interruption_in
 
 #: The seam's names, the shared data types among them (defined in
 #: :mod:`hilo_protocol.core_types` and :mod:`hilo_protocol.device_context`, re-exported
@@ -148,6 +148,10 @@ class DeviceDriver(ABC):
             self.safe_state()
             raise
         except Exception as exc:
+            stop = interruption_in(exc)
+            if stop is not None:  # a stop wrapped on its way (e.g. during an import): no fault
+                self.safe_state()
+                raise stop from exc
             log.exception("driver %s failed during trial %s", self.name, command.step_id)
             self.safety.trip(Fault(FaultKind.driver_error, f"{type(exc).__name__}: {exc}"))
             result = self._partial(safe, seen)

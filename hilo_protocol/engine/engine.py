@@ -27,7 +27,12 @@ from hilo_protocol.drivers.base import DeviceDriver
 from hilo_protocol.engine.observers import Observer, ObserverFailure, Observers, Subscriber
 from hilo_protocol.engine.operator import AutoOperator, Command, Operator
 from hilo_protocol.engine.progress import Progress
-from hilo_protocol.errors import DeviceFault, SessionInterrupted, TrialRejected
+from hilo_protocol.errors import (
+    DeviceFault,
+    SessionInterrupted,
+    TrialRejected,
+    raise_pending_stop,
+)
 from hilo_protocol.optimizer import Optimizer
 from hilo_protocol.scoring import condition_stiffness, leg_stiffness, score_trial
 from hilo_protocol.seeds import derive_seed
@@ -137,6 +142,7 @@ class Engine:
         During a trial (``in_trial``) a pause is held until the trial ends, then the
         engine waits before the next step; elsewhere it pauses at once.
         """
+        raise_pending_stop()  # a signal's stop whose own raise was lost (errors.request_stop)
         while (command := self.p.operator.poll()) is not None:
             if command == Command.stop:
                 raise SessionInterrupted("operator stop")
@@ -161,6 +167,7 @@ class Engine:
         self.emit(EventName.session_paused, day=self.p.plan.day, **where)
         log.info("paused; resume to continue")
         while True:
+            raise_pending_stop()
             command = self.p.operator.poll()
             if command == Command.stop:
                 raise SessionInterrupted("operator stop")

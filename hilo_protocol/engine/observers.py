@@ -22,7 +22,7 @@ from typing import Any, Protocol
 
 from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.day_plan import Step
-from hilo_protocol.errors import StorageError
+from hilo_protocol.errors import StorageError, interruption_in
 from hilo_protocol.storage.journal import Event
 
 log = logging.getLogger(__name__)
@@ -116,6 +116,9 @@ class Observers:
                     continue
                 failed.append((sub, self._failed(sub, hook, step, error)))
             except Exception as exc:
+                stop = interruption_in(exc)
+                if stop is not None:  # a stop that arrived in the observer, wrapped: no failure
+                    raise stop from exc
                 failed.append((sub, self._failed(sub, hook, step, exc)))
         for sub, failure in failed:
             self._journal_failure(failure)

@@ -56,6 +56,9 @@ from hilo_protocol.errors import (
     SessionInterrupted,
     StorageError,
     UserError,
+    interruption_in,
+    request_stop,
+    stop_handled,
     storage_errors,
 )
 from hilo_protocol.optimizer import Optimizer, OptimizerSettings
@@ -180,16 +183,23 @@ def _make_driver(app: AppConfig, path: ReferencePath, clock: Clock) -> DeviceDri
 
 @contextmanager
 def _signals_raise() -> Iterator[None]:
-    """Turn SIGINT and SIGTERM into :class:`SessionInterrupted` for the session's life."""
-    def handler(signum: int, _frame: FrameType | None) -> None:
-        raise SessionInterrupted(signal.Signals(signum).name)
+    """Turn SIGINT and SIGTERM into :class:`SessionInterrupted` for the session's life.
 
+    The stop is noted as well as raised (:func:`~hilo_protocol.errors.request_stop`): a
+    raise that lands in a finaliser or in code that wraps it is raised again at the
+    engine's next safe point.
+    """
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        raise request_stop(signal.Signals(signum).name)
+
+    stop_handled()
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+        stop_handled()
 
 
 def _write_config_copy(prep: Prepared, session_number: int) -> str:
@@ -268,6 +278,7 @@ def run_session(app: AppConfig, observers: Sequence[Observer | Subscriber] | Non
         try:
             session = _connect(app, claim.lock)
         except SessionInterrupted as stop:
+            stop_handled()
             log.warning("stopped (%s) before the session started; nothing written",
                         stop.signal_name)
             return EXIT_INTERRUPTED
@@ -368,6 +379,7 @@ class Session:
         try:
             return self._record(journal, observers, operator)
         except SessionInterrupted as stop:  # while the session was being set up or closed
+            stop_handled()
             with critical_section():
                 journal.append(EventName.session_interrupted, day=day, reason=stop.signal_name)
             log.warning("stopped (%s) outside a step; rerun the same command to resume",
@@ -451,12 +463,7 @@ class Session:
             engine.emit(EventName.session_ended, day=day, status=EventName.day_completed.value)
             return 0
         except SessionInterrupted as stop:
-            with critical_section():
-                _stop_safely(engine, driver, f"operator stop ({stop.signal_name})")
-                engine.emit(EventName.session_interrupted, day=day, reason=stop.signal_name)
-            log.warning("session stopped safely (%s); rerun the same command to resume",
-                        stop.signal_name)
-            return EXIT_INTERRUPTED
+            return self._interrupted(engine, driver, stop)
         except DeviceFault as fault:
             with critical_section():
                 _stop_safely(engine, driver, f"device fault: {fault}")
@@ -472,7 +479,22 @@ class Session:
                 engine.emit(EventName.session_interrupted, day=day, reason=f"storage: {error}")
             return _storage_stopped(error)
         except Exception as bug:  # a bug of ours: safe state, journaled, one line, resumable
+            wrapped = interruption_in(bug)  # or a stop that arrived where it was wrapped
+            if wrapped is not None:
+                return self._interrupted(engine, driver, wrapped)
             return self._internal_error(engine, driver, bug, session_number)
+
+    def _interrupted(self, engine: Engine, driver: DeviceDriver, stop: SessionInterrupted) -> int:
+        """Ctrl-C, SIGTERM or the operator's stop: the device to its safe state, the cut
+        short trial and ``session_interrupted`` journaled; :data:`EXIT_INTERRUPTED`."""
+        stop_handled()
+        with critical_section():
+            _stop_safely(engine, driver, f"operator stop ({stop.signal_name})")
+            engine.emit(EventName.session_interrupted, day=self.prep.day,
+                        reason=stop.signal_name)
+        log.warning("session stopped safely (%s); rerun the same command to resume",
+                    stop.signal_name)
+        return EXIT_INTERRUPTED
 
     def _internal_error(self, engine: Engine, driver: DeviceDriver, bug: Exception,
                         session_number: int) -> int:
