@@ -170,3 +170,23 @@ def test_a_pending_stop_is_raised_in_the_main_thread_until_handled() -> None:
         raise_pending_stop()  # until the session acts on it
     stop_handled()
     raise_pending_stop()
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+@pytest.mark.parametrize("where", ["a finaliser", "an import"])
+def test_a_sigterm_while_connecting_stops_before_anything_is_written(
+        tmp_path: Path, where: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    from hilo_protocol.engine import session as sessions
+
+    connect = sessions._connect
+
+    def connecting(*args: Any) -> Any:
+        found = connect(*args)
+        sigterm_in(where)
+        return found
+
+    monkeypatch.setattr(sessions, "_connect", connecting)
+    assert run_session(app_for(tmp_path, "day=1", "record=false")) == EXIT_INTERRUPTED
+    assert not (tmp_path / "quick" / "S1" / "journal.jsonl").exists()
+    monkeypatch.setattr(sessions, "_connect", connect)
+    assert run_session(app_for(tmp_path, "day=1", "record=false")) == 0

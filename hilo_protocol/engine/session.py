@@ -57,6 +57,7 @@ from hilo_protocol.errors import (
     StorageError,
     UserError,
     interruption_in,
+    raise_pending_stop,
     request_stop,
     stop_handled,
     storage_errors,
@@ -275,9 +276,19 @@ def run_session(app: AppConfig, observers: Sequence[Observer | Subscriber] | Non
         log.info(describe_resume(prep))
         return 0
     with _claimed(prep.folder) as claim, _signals_raise():
+        session: Session | None = None
         try:
-            session = _connect(app, claim.lock)
+            try:
+                session = _connect(app, claim.lock)
+                raise_pending_stop()  # one whose raise was lost while connecting
+            except Exception as exc:
+                wrapped = interruption_in(exc)  # e.g. in an import the driver made
+                if wrapped is None:
+                    raise
+                raise wrapped from exc
         except SessionInterrupted as stop:
+            if session is not None:
+                session.driver.close()
             stop_handled()
             log.warning("stopped (%s) before the session started; nothing written",
                         stop.signal_name)
