@@ -149,6 +149,9 @@ def test_the_loops_own_process_is_for_real_time() -> None:
         in_thread.close()
 
 
+@pytest.mark.alone
+@pytest.mark.slow  # a real-time trial: once in CI, every core saturated, the firmware's
+# command timeout tripped (COMMAND_TIMEOUT, patient timeouts); passed when rerun
 def test_ctrl_c_to_the_process_group_leaves_the_loop_to_the_engine() -> None:
     driver = IsolatedCan(can_context(realtime=True, patient=True))
     try:
