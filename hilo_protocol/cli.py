@@ -550,7 +550,8 @@ def main() -> None:
     global _MAIN_PID
     _MAIN_PID = os.getpid()
     # ``kill -USR1 <pid>``: every thread's stack to stderr, the process goes on — what a
-    # session that does not stop is doing (docs/data-layout.md, "A session that hangs")
+    # session that does not stop is doing (docs/data-layout.md, "When the session is asked
+    # to stop")
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     argv = sys.argv[1:]
     if wants_version(argv):

@@ -105,7 +105,7 @@ def request_stop(reason: str) -> SessionInterrupted:
     it raises (``__set_name__`` while a module is imported, in the first trial: a
     ``RuntimeError``) a handler for ``Exception`` can swallow it. The request outlives the
     exception: :func:`raise_pending_stop` raises it again at the engine's next safe point,
-    so a stop is never lost (a lost one left a real-time session running after SIGTERM).
+    so a stop is never lost (a lost one leaves the session running after its SIGTERM).
     """
     _stop_requests.append(reason)
     return SessionInterrupted(reason)
