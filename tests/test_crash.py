@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import random
 import signal
+import subprocess
 import time
 from pathlib import Path
 
@@ -22,6 +23,18 @@ from tests.killing import check_study, soak
 #: A short study: the paper's structure with short trials (≈ 1 s of CPU per day).
 SHORT = ["protocol=quick", "protocol.optimisation.trial_s=10", "protocol.optimisation.discard_s=2",
          "protocol.validation.trial_s=10", "protocol.final.trial_s=10"]
+
+
+def in_first_trial(cli: CLI) -> tuple[subprocess.Popen[str], Path]:
+    """S1's day 1 in real time, in a process of its own, once its first trial has
+    started (or 60 s on); the process and its journal."""
+    proc = cli.popen("+participant=S1", "day=1", *SHORT, "realtime=true")
+    journal = study(cli) / "journal.jsonl"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (
+            journal.exists() and b"trial_started" in journal.read_bytes()):
+        time.sleep(0.1)
+    return proc, journal
 
 
 def study(cli: CLI, pid: str = "S1") -> Path:
@@ -50,14 +63,7 @@ def test_random_kills_over_both_days_end_as_an_uninterrupted_run(tmp_path: Path,
 
 
 def test_sigint_stops_safely_and_resumes(cli: CLI, reference: bytes) -> None:
-    args = ["+participant=S1", "day=1", *SHORT, "realtime=true"]
-    proc = cli.popen(*args)
-    journal = study(cli) / "journal.jsonl"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        if journal.exists() and b"trial_started" in journal.read_bytes():
-            break
-        time.sleep(0.1)
+    proc, journal = in_first_trial(cli)
     proc.send_signal(signal.SIGINT)
     _out, err = communicate_or_dump(proc, 60)
     assert proc.returncode == 130, err
@@ -75,12 +81,7 @@ def test_sigint_stops_safely_and_resumes(cli: CLI, reference: bytes) -> None:
 @pytest.mark.slow  # real time: once (CI, every core saturated) the session had not ended
 @pytest.mark.alone  # 60 s after its SIGTERM — like test_feedback's Ctrl-C: cause not found
 def test_sigterm_is_a_graceful_stop_too(cli: CLI) -> None:
-    proc = cli.popen("+participant=S1", "day=1", *SHORT, "realtime=true")
-    journal = study(cli) / "journal.jsonl"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (
-            journal.exists() and b"trial_started" in journal.read_bytes()):
-        time.sleep(0.1)
+    proc, journal = in_first_trial(cli)
     proc.terminate()
     _out, err = communicate_or_dump(proc, 60)
     assert proc.returncode == 130, err
@@ -91,12 +92,7 @@ def test_sigterm_is_a_graceful_stop_too(cli: CLI) -> None:
 @pytest.mark.alone
 def test_sigusr1_prints_every_threads_stack_and_the_session_goes_on(cli: CLI) -> None:
     """What a session that does not stop is doing: the README's ``kill -USR1``."""
-    proc = cli.popen("+participant=S1", "day=1", *SHORT, "realtime=true")
-    journal = study(cli) / "journal.jsonl"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (
-            journal.exists() and b"trial_started" in journal.read_bytes()):
-        time.sleep(0.1)
+    proc, journal = in_first_trial(cli)
     proc.send_signal(signal.SIGUSR1)
     time.sleep(1.0)
     assert proc.poll() is None  # it goes on
