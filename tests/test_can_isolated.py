@@ -133,6 +133,10 @@ def test_a_trial_runs_in_the_loops_own_real_time_process(caplog: pytest.LogCaptu
         assert np.array_equal(SampleBlock.concatenate(blocks).torque, result.samples.torque)
         assert d["isolation"] == "process" and d["dropped_samples"] == 0
         assert d["pacing"] == "realtime"
+        # the device streamed while the loop's process started: none of those frames is
+        # taken for the trial's (they were half a second old, the trial ended early in
+        # wall time and the device's command timeout tripped)
+        assert d["stale_frames"] == 0
     finally:
         driver.close()
     assert not alive(pid)

@@ -270,6 +270,8 @@ class CanExoskeleton(DeviceDriver):
         assert watchdog is not None
         watchdog.expect_joint_states(n > 0)
         if n > 0:
+            run.not_before = time.time()  # the bus's clock (its frames' timestamps)
+            self._catch_up()
             self._lift_safe_state()
             self.loop.begin(run)
         try:
@@ -301,6 +303,23 @@ class CanExoskeleton(DeviceDriver):
                 return
             if self.safety.state != SafetyState.armed:
                 run.finish(False)
+
+    def _catch_up(self) -> None:
+        """Real time: before a trial, the loop handles every frame already received.
+
+        The device streams its joint states between trials too. Frames it sent while the
+        loop was not reading (its process still starting, a busy machine) wait in the
+        receive queue; taken for the trial's, they would make its first samples (up to
+        half a second) old — the controller commanding torque from where the legs were,
+        the trial ending early in wall time, the device's command timeout tripping on
+        commands for ticks it has long passed, and its samples lost where the queue
+        overflowed. Lock-step needs none of this: the device ticks only when asked, and
+        the last trial's answer was read at its end."""
+        if self.lockstep or not self.loop.thread.is_alive():
+            return
+        if not self.loop.drain(SETTLE_GUARD_S):
+            log.warning("the CAN host loop did not read the frames waiting before the trial "
+                        "within %g s", SETTLE_GUARD_S)
 
     def _end_trial(self) -> None:
         """Zero torque and disable after a trial; the simulated firmware settles."""

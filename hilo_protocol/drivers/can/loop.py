@@ -121,7 +121,10 @@ class TrialRun:
         self._cond = threading.Condition()
         self.counts = dict.fromkeys(("ticks", "lost_ticks", "incomplete_ticks", "late_frames",
                                      "duplicate_frames", "missed_deadlines", "resyncs",
-                                     "error_frames", "skipped_ticks"), 0)
+                                     "error_frames", "skipped_ticks", "stale_frames"), 0)
+        #: Joint states stamped (on the bus, ``time.time()``) before this are stale: sent
+        #: before the trial was asked for, they were waiting in the receive queue.
+        self.not_before = 0.0
         self.latency: list[float] = []
         self.lateness: list[float] = []
         self.bus_latency: list[float] = []
@@ -398,6 +401,8 @@ class HostLoop:
             if run is not None and msg.timestamp > 0:
                 run.frame_stamp = msg.timestamp
                 run.lateness.append(time.time() - msg.timestamp)
+                if msg.timestamp < run.not_before:
+                    run.counts["stale_frames"] += 1
             self._joint_state(self.layout.decode_joint_state(msg, joint), now)
         elif role == "packed":  # several joints per frame (docs/can.md §11)
             self._packed(msg, now)
@@ -432,6 +437,8 @@ class HostLoop:
         if states and run is not None and msg.timestamp > 0:
             run.frame_stamp = msg.timestamp
             run.lateness.append(time.time() - msg.timestamp)
+            if msg.timestamp < run.not_before:
+                run.counts["stale_frames"] += len(states)
         for s in states:
             self._joint_state(s, now)
 
