@@ -42,6 +42,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from hilo_protocol.cli_help import usage, version_line, wants_help, wants_version
+from hilo_protocol.config.fast_yaml import skip_mode_probe, use_libyaml
 from hilo_protocol.console_plain import (
     PlainConsole,
     PlainOperator,
@@ -564,11 +565,13 @@ def main() -> None:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             sys.exit(0)
         sys.argv.append("hydra.help.app_name=hilo-protocol")
+    use_libyaml()  # the same configs, parsed in C (config/fast_yaml.py)
     try:
         sys.argv[1:] = preflight(sys.argv[1:])
     except UserError as exc:
         print(f"hilo-protocol: error: {exc}", file=sys.stderr)
         sys.exit(EXIT_USER_ERROR)
+    skip_mode_probe(sys.argv[1:])  # composed once, not twice (config/fast_yaml.py)
     try:
         _hydra_main()
     except KeyboardInterrupt:  # a second Ctrl-C during a multirun
