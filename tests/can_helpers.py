@@ -56,10 +56,10 @@ def limits(**overrides: Any) -> DeviceLimits:
 #: first (a test of what happens, not of how fast; the shipped timings are checked by the
 #: slow tests and measured by bench/bench_can_loop.py). Lock-step needs none of this: its
 #: timeouts count device periods.
-PATIENT_LIMITS: dict[str, Any] = {"state_timeout_s": 2.0, "loop_timeout_s": 0.5}
+PATIENT_LIMITS: dict[str, Any] = {"state_timeout_s": 2.0, "loop_timeout_s": 1.5}
 PATIENT_OPTIONS: dict[str, Any] = {
     "heartbeat_timeout_s": 3.0,
-    "simulated_firmware": {"command_timeout_s": 1.0, "host_heartbeat_timeout_s": 3.0}}
+    "simulated_firmware": {"command_timeout_s": 2.0, "host_heartbeat_timeout_s": 3.0}}
 
 
 def can_context(realtime: bool = False, rate_hz: float = 100.0, seed: int = 1,
