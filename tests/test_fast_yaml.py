@@ -127,3 +127,26 @@ def test_the_shipped_config_sets_no_hydra_mode() -> None:
         cfg = compose("config", overrides=["+participant=S1", "day=2"],
                       return_hydra_config=True)
     assert cfg.hydra.mode is None
+
+
+def test_the_probe_is_skipped_only_for_the_call_that_cannot_set_the_mode() -> None:
+    """A second run in the same process with ``hydra.mode=...`` is probed as Hydra does."""
+    from hydra._internal.hydra import Hydra
+    from omegaconf import OmegaConf
+
+    class Composing:  # stands for Hydra: what its compose_config gives
+        calls = 0
+
+        def compose_config(self, **_kwargs: object) -> object:
+            Composing.calls += 1
+            return OmegaConf.create({"hydra": {"mode": "MULTIRUN"}})
+
+    try:
+        assert fast_yaml.skip_mode_probe(["+participant=S1", "day=1"])
+        assert Hydra.get_mode(Composing(), "config", []) is None  # type: ignore[arg-type]
+        assert Composing.calls == 0
+        assert not fast_yaml.skip_mode_probe(["+participant=S1", "hydra.mode=MULTIRUN"])
+        mode = Hydra.get_mode(Composing(), "config", ["hydra.mode=MULTIRUN"])  # type: ignore[arg-type]
+        assert mode == "MULTIRUN" and Composing.calls == 1
+    finally:
+        fast_yaml.skip_mode_probe(["hydra"])  # this worker probes as Hydra does again

@@ -30,6 +30,8 @@ _OTHER_CONFIG_FLAGS = ("--config-dir", "-cd", "--config-name", "-cn", "--config-
 
 _fast_loader: Any = None
 _original_get_yaml_loader: Any = None
+_original_get_mode: Any = None
+_skip_probe = False
 
 
 def _libyaml_loader(reference: Any) -> Any:
@@ -90,19 +92,26 @@ def may_set_hydra_mode(argv: list[str]) -> bool:
 def skip_mode_probe(argv: list[str]) -> bool:
     """Hydra does not compose the config twice, where ``argv`` cannot set ``hydra.mode``.
 
-    True if the probe is skipped for this process.
+    Decided again at every call (a process may run the CLI more than once, in tests):
+    ``Hydra.get_mode`` is wrapped once, and it probes as Hydra does whenever the last
+    ``argv`` may set the mode. True if the probe is skipped.
     """
-    if may_set_hydra_mode(argv):
-        return False
+    global _original_get_mode, _skip_probe
     try:
         from hydra._internal.hydra import Hydra
     except ImportError:  # pragma: no cover - hydra is a dependency
         return False
-    if not callable(getattr(Hydra, "get_mode", None)):
-        return False
+    if _original_get_mode is None:
+        original = getattr(Hydra, "get_mode", None)
+        if not callable(original):
+            return False
+        _original_get_mode = original
 
-    def get_mode(self: Any, config_name: str | None, overrides: list[str]) -> Any:
-        return None  # what the composition gives: our config does not set hydra.mode
+        def get_mode(self: Any, config_name: str | None, overrides: list[str]) -> Any:
+            if _skip_probe:  # what the composition gives: our config sets no hydra.mode
+                return None
+            return _original_get_mode(self, config_name, overrides)
 
-    Hydra.get_mode = get_mode  # type: ignore[method-assign]
-    return True
+        Hydra.get_mode = get_mode  # type: ignore[method-assign]
+    _skip_probe = not may_set_hydra_mode(argv)
+    return _skip_probe
