@@ -29,6 +29,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hilo_protocol.drivers.can import driver as can_driver
+from hilo_protocol.drivers.can import firmware as can_firmware
 from hilo_protocol.drivers.can.driver import CanExoskeleton
 from hilo_protocol.drivers.can.firmware import SimulatedFirmware
 from hilo_protocol.drivers.can.loop import HostLoop, TrialRun
@@ -182,7 +183,13 @@ class OutOfRangeFirmware(SimulatedFirmware):
 
 
 def lose_disable_frames(driver: CanExoskeleton, monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """Every Control(Enable=0) the host sends is lost on the wire; returns their count."""
+    """Every Control(Enable=0) the host sends is lost on the wire; returns their count.
+
+    The driver's wait for the simulated device to process the disable after the trial
+    (:func:`~hilo_protocol.drivers.can.firmware.settle`) then cannot end but by its hang
+    guard: 1 s here, not 30 s — these tests look at the bus, not at that wait.
+    """
+    monkeypatch.setattr(can_firmware, "SETTLE_GUARD_S", 1.0)
     control = DBC.get_message_by_name("Control")
     real_send = driver.bus.send
     lost: list[int] = []
