@@ -94,9 +94,67 @@ def test_the_compiled_kernel_is_really_compiled() -> None:
     simulate(1, (200.0, 300.0), jit=True, duration_s=1.0)
     kernel = loop.compiled_kernel()
     assert kernel is not None and kernel is not loop.advance_legs_python
-    assert kernel.py_func is loop.advance_legs_python  # type: ignore[attr-defined]
-    assert kernel.signatures  # type: ignore[attr-defined]
     assert loop.compile_seconds is not None
+    if loop.kernel_kind == "aot":  # the install's prebuilt module (kernel_build)
+        assert loop.aot_unavailable == ""
+        assert type(kernel).__name__ == "builtin_function_or_method"
+    else:
+        assert loop.kernel_kind == "jit"
+        assert kernel.py_func is loop.advance_legs_python  # type: ignore[attr-defined]
+        assert kernel.signatures  # type: ignore[attr-defined]
+
+
+_PREBUILT_SCRIPT = """
+import json, sys
+import numpy as np
+from hilo_protocol.controller import ControllerSettings
+from hilo_protocol.reference_path import NORMATIVE_FOURIER, path_from_fourier
+from hilo_protocol.sim import SimState, draw_participant, loop
+from hilo_protocol.sim.path_search import PathTables
+from hilo_protocol.sim.trial import TrialSimulation
+tables = PathTables(path_from_fourier(NORMATIVE_FOURIER, 1000))
+controller = ControllerSettings(dead_band_rad=0.02, critical_damping=10.0, torque_limit=40.0)
+same = []
+for seed, k, limit, resolution in [(1, (200.0, 300.0), 40.0, (0.0, 0.0)),
+                                   (3, (400.0, 400.0), 4.0, (1e-4, 0.01))]:
+    out = []
+    for jit in (True, False):
+        sim = TrialSimulation(draw_participant(seed), tables, controller, limit, 100.0, 1,
+                              np.array([[50.0, 50.0], list(k)]), True, 5.0, 7, SimState(),
+                              angle_resolution=resolution[0], torque_resolution=resolution[1],
+                              jit=jit)
+        block = sim.run()
+        out.append((block, sim.final_state.to_dict()))
+    (a, sa), (b, sb) = out
+    same.append(sa == sb and all(np.array_equal(getattr(a, f), getattr(b, f))
+                                 for f in ("angle", "reference", "tracking_error", "torque")))
+print(json.dumps({"kind": loop.kernel_kind, "why": loop.aot_unavailable,
+                  "numba": "numba" in sys.modules, "same": same,
+                  "file": __import__("hilo_protocol").__file__}))
+"""
+
+
+def test_the_installed_prebuilt_kernel_is_the_pure_python_one_bit_for_bit(
+        tmp_path: Path) -> None:
+    """The installed package's kernel (the wheel's prebuilt module, hatch_build.py) gives
+    the pure-Python samples and state, without importing numba. Under ``CI=true`` the
+    install must have built it; elsewhere a checkout without it skips."""
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("HILO_", "PYTHONPATH"))}
+    proc = subprocess.run([sys.executable, "-c", _PREBUILT_SCRIPT], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr
+    import json
+
+    seen = json.loads(proc.stdout.strip().splitlines()[-1])
+    if seen["kind"] != "aot":
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"the installed package ({seen['file']}) has no usable prebuilt "
+                        f"kernel: {seen['why']}")
+        pytest.skip(f"no prebuilt kernel in {seen['file']}: {seen['why']} "
+                    "(python -m hilo_protocol.sim.kernel_build)")
+    assert seen["same"] == [True, True]
+    assert not seen["numba"]
 
 
 def test_the_comparison_sees_a_difference_of_one_ulp() -> None:
@@ -150,7 +208,7 @@ def test_a_read_only_package_still_compiles_without_warnings() -> None:
         env = {k: v for k, v in os.environ.items()
                if not k.startswith(("HILO_", "NUMBA_", "PYTHON"))}
         env.update(PYTHONPATH=str(pkg), XDG_CACHE_HOME=str(cache), HOME=str(cache),
-                   PYTHONDONTWRITEBYTECODE="1")
+                   PYTHONDONTWRITEBYTECODE="1", HILO_NO_AOT="1")  # numba's JIT, its cache
         python = [sys.executable, "-W", "error", "-c", script]
         if os.geteuid() == 0:  # root ignores permission bits: a read-only bind mount
             if shutil.which("unshare") is None:

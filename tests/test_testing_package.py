@@ -73,7 +73,10 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
     isolation = ["--no-build-isolation"] if importlib.util.find_spec("hatchling") else []
     cmd = [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", *isolation, str(REPO),
            "-w", str(out)]
-    built = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    # without the kernel compiled ahead of time (hatch_build.py; CI's own install builds
+    # it, tests/test_sim_kernel.py checks that one): ten seconds of CPU these tests need not
+    env = {**os.environ, "HILO_NO_AOT": "1"}
+    built = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert built.returncode == 0, built.stderr[-3000:]
     (path,) = out.glob("hilo_protocol-*.whl")
     return path
@@ -83,6 +86,9 @@ def test_the_wheel_ships_the_suites_and_not_the_repositorys_tests(wheel: Path) -
     names = zipfile.ZipFile(wheel).namelist()
     assert set(SUITES) <= set(names)
     assert not [n for n in names if n.startswith("tests/")]
+    assert "hatch_build.py" not in names
+    assert wheel.name.endswith("-py3-none-any.whl")  # HILO_NO_AOT: no compiled module
+    assert not [n for n in names if "_kernel_aot" in n]
 
 
 def test_importing_the_suites_package_does_not_import_pytest() -> None:

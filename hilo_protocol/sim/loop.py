@@ -27,11 +27,15 @@ the compiled kernel and the pure-Python function give the same samples bit for b
 ``tests/test_sim_kernel.py``; and the inlined tracker and controller give the same bits
 as the shared functions, ``tests/test_one_model.py``).
 
-The compiled kernel is built on first use (numba is imported then, not at import time)
-and cached on disk next to this file, or in numba's user-wide cache when the package
-folder is read-only, or not at all when neither is writable. ``HILO_NO_JIT=1`` in the
-environment (or numba missing) runs :func:`advance_legs_python` instead: the same
-arithmetic, much slower.
+The compiled kernel is, in this order of preference: the module the install compiled
+ahead of time (:mod:`~hilo_protocol.sim.kernel_aot`, built by
+:mod:`~hilo_protocol.sim.kernel_build`; numba is then never imported), or numba's
+just-in-time compilation on first use (numba is imported then, not at import time),
+cached on disk next to this file, or in numba's user-wide cache when the package folder
+is read-only, or not at all when neither is writable. ``HILO_NO_AOT=1`` in the
+environment skips the prebuilt module; ``HILO_NO_JIT=1`` (or numba missing, and no
+prebuilt module) runs :func:`advance_legs_python` instead: the same arithmetic, much
+slower.
 
 Array layout of one trial (``n`` samples; ``leg`` first wherever there is one):
 
@@ -80,6 +84,9 @@ N_HUMAN_CONSTS = 18
 N_CONSTS = N_DEVICE_CONSTS + N_HUMAN_CONSTS
 #: Set (to anything but ``""`` or ``"0"``) to run the pure-Python kernel.
 NO_JIT_ENV = "HILO_NO_JIT"
+#: Set (to anything but ``""`` or ``"0"``) to compile the kernel just in time even where
+#: the install built it ahead of time.
+NO_AOT_ENV = "HILO_NO_AOT"
 
 
 def device_constants(stiffness: tuple[float, float], damping: tuple[float, float],
@@ -416,8 +423,14 @@ Kernel = Callable[..., None]
 
 _lock = threading.Lock()
 _compiled: Kernel | None = None
+#: Which compiled kernel :func:`compiled_kernel` found: ``"aot"`` (the install's prebuilt
+#: module), ``"jit"`` (numba, just in time) or None (not yet asked, or none: pure Python).
+kernel_kind: str | None = None
+#: Why the prebuilt module is not used ("" when it is; None: not yet looked for).
+aot_unavailable: str | None = None
 #: Seconds the first call of the compiled kernel took to compile or load it (None: not
-#: yet called) and whether numba found it in its on-disk cache.
+#: yet called) and whether numba found it in its on-disk cache (None for the prebuilt
+#: module, which numba never sees).
 compile_seconds: float | None = None
 loaded_from_cache: bool | None = None
 
@@ -427,16 +440,31 @@ def jit_enabled() -> bool:
     return os.environ.get(NO_JIT_ENV, "").strip() in ("", "0")
 
 
-def compiled_kernel() -> Kernel | None:
-    """The numba dispatcher of :func:`advance_legs_python` (None if numba is missing).
+def _aot_enabled() -> bool:
+    return os.environ.get(NO_AOT_ENV, "").strip() in ("", "0")
 
-    Cached on disk when a cache location is writable; compiled in memory otherwise.
+
+def compiled_kernel() -> Kernel | None:
+    """The compiled :func:`advance_legs_python`: the install's prebuilt module if it
+    matches this source and CPU, else numba's dispatcher (None if numba is missing).
+
+    numba's compilation is cached on disk when a cache location is writable and compiled
+    in memory otherwise; :data:`kernel_kind` says which kernel this is.
     """
-    global _compiled
+    global _compiled, kernel_kind, aot_unavailable
     if _compiled is not None:
         return _compiled
     with _lock:
         if _compiled is None:
+            if _aot_enabled():
+                from hilo_protocol.sim import kernel_aot
+
+                kernel, aot_unavailable = kernel_aot.load()
+                if kernel is not None:
+                    _compiled, kernel_kind = kernel, "aot"
+                    return _compiled
+            else:
+                aot_unavailable = f"{NO_AOT_ENV} is set"
             try:
                 import numba
             except ImportError as exc:  # a dependency, but keep the simulator usable
@@ -447,6 +475,7 @@ def compiled_kernel() -> Kernel | None:
                 _compiled = numba.njit(cache=True, nogil=True)(advance_legs_python)
             except RuntimeError:  # no writable cache location: compile in memory
                 _compiled = numba.njit(cache=False, nogil=True)(advance_legs_python)
+            kernel_kind = "jit"
     return _compiled
 
 
