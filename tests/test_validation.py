@@ -24,8 +24,10 @@ from hilo_protocol.config.load import (
     MAX_BREAK_S,
     MAX_TRIAL_S,
     check_ranges,
+    config_yaml,
     first_kept_sample,
     kept_sample_count,
+    load_yaml,
     numeric_leaves,
     register_shipped_groups,
     validate,
@@ -122,6 +124,19 @@ def validated(overrides: tuple[str, ...]) -> AppConfig:
 def test_the_shipped_configs_pass() -> None:
     for overrides in SHIPPED:
         assert isinstance(validated(overrides), AppConfig)
+
+
+def test_the_config_copy_is_omegaconfs_yaml_and_gives_the_config_back(tmp_path: Path) -> None:
+    """config_yaml (the session's config copy, the recording's) writes what OmegaConf's
+    to_yaml of the structured config writes, to the character, for every shipped
+    config; reading it back validates to the same config."""
+    for overrides in SHIPPED:
+        app = validated(overrides)
+        text = config_yaml(app)
+        assert text == OmegaConf.to_yaml(OmegaConf.structured(app))
+        copy_file = tmp_path / "copy.yaml"
+        copy_file.write_text(text)
+        assert validate(load_yaml(copy_file)) == app
 
 
 def test_the_walk_finds_every_number_of_the_typed_config() -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +73,32 @@ def load_yaml(file: Path) -> DictConfig:
     if not isinstance(node, DictConfig):
         raise UserError(f"{file}: expected a mapping of keys to values")
     return node
+
+
+def config_yaml(app: Any) -> str:
+    """The YAML of a validated config (the session's config copy, the recording's), as
+    ``OmegaConf.to_yaml(OmegaConf.structured(app))`` writes it, without building
+    OmegaConf's tree: the same text (``tests/test_validation.py``), a tenth of the time.
+
+    Enums are written by name, tuples as lists; :func:`load_yaml` then :func:`validate`
+    give ``app`` back.
+    """
+    from omegaconf._utils import get_omega_conf_dumper
+
+    return yaml.dump(_plain(app), default_flow_style=False, allow_unicode=True,
+                     sort_keys=False, Dumper=get_omega_conf_dumper())
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Enum):
+        return value.name
+    if isinstance(value, dict):
+        return {key: _plain(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(item) for item in value]
+    return value
 
 
 def _one_line(exc: Exception) -> str:

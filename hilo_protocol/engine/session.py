@@ -23,11 +23,10 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING
 
-from omegaconf import OmegaConf
-
 from hilo_protocol import __version__
 from hilo_protocol.clock import Clock, SimulatedClock, WallClock
 from hilo_protocol.config.build import build_controller, build_cost_weights, build_reference_path
+from hilo_protocol.config.load import config_yaml
 from hilo_protocol.config.path_file import PathFile, journaled_path_file, pin_path_file
 from hilo_protocol.config.schema import AppConfig
 from hilo_protocol.day_plan import DayPlan, compile_day
@@ -205,7 +204,7 @@ def _signals_raise() -> Iterator[None]:
 
 def _write_config_copy(prep: Prepared, session_number: int) -> str:
     name = f"d{prep.day}-session{session_number:02d}.yaml"
-    text = OmegaConf.to_yaml(OmegaConf.structured(prep.app))
+    text = config_yaml(prep.app)
     with storage_errors(prep.folder.sessions / name):
         atomic_write(prep.folder.sessions / name, text.encode())
     return f"sessions/{name}"
@@ -410,7 +409,7 @@ class Session:
         if not app.record:  # rehearsals of many virtual participants: no MCAP file
             return self._run(journal, observers, operator, session_number)
         recorder = Recorder(recording_path(prep.folder.recordings, prep.plan.day, session_number),
-                            config_yaml=OmegaConf.to_yaml(OmegaConf.structured(app)),
+                            config_yaml=config_yaml(app),
                             plan=prep.plan, participant=app.participant.id,
                             study=app.protocol.name, day=prep.plan.day, history=journal.events)
         try:
