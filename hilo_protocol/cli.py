@@ -23,6 +23,7 @@ the process exits with the largest exit code of any job.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import faulthandler
 import json
@@ -157,13 +158,17 @@ def _console_for(app: AppConfig) -> str:
 
 
 def _run_day(app: AppConfig, console: str) -> int:
-    from hilo_protocol.planview import print_plan
-    from hilo_protocol.web import feedback_for
-
     if app.mode == "plan":
+        from hilo_protocol.planview import print_plan
+
         print_plan(app, rich=console == "rich", force_terminal=app.console == "rich")
         return 0
-    with feedback_for(app) as observers:  # the participant's page, if feedback.enabled
+    feedback: contextlib.AbstractContextManager[list[Observer]] = contextlib.nullcontext([])
+    if app.feedback.enabled:  # the participant's page (imported only then)
+        from hilo_protocol.web import feedback_for
+
+        feedback = feedback_for(app)
+    with feedback as observers:
         if console == "rich":
             from hilo_protocol.console.live import run_live
 

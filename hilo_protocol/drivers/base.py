@@ -244,16 +244,25 @@ class DeviceDriver(ABC):
             return
         limits = self.context.limits
         angle = np.asarray(block.angle, dtype=float)
-        lo = np.array([limits.hip_angle[0], limits.knee_angle[0]])
-        hi = np.array([limits.hip_angle[1], limits.knee_angle[1]])
-        bad = ~((angle >= lo) & (angle <= hi)).all(axis=(1, 2))  # NaN compares False
-        if bad.any():
+        lo, hi = self._angle_range(limits)
+        inside = (angle >= lo) & (angle <= hi)  # NaN compares False
+        if not inside.all():
+            bad = ~inside.all(axis=(1, 2))
             self.safety.check_joint_state(angle[int(np.argmax(bad))])
             return
         torque = np.asarray(block.torque, dtype=float)
         if not np.all(np.abs(torque) <= limits.max_torque * (1 + 1e-9)):  # NaN fails too
             self.safety.trip(Fault(FaultKind.driver_error, "the device reported torque "
                                    f"outside ±{limits.max_torque:g} Nm"))
+
+    def _angle_range(self, limits: DeviceLimits) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) joint angles (hip, knee) of ``limits``, built once per limits object."""
+        cached = getattr(self, "_angle_range_of", None)
+        if cached is None or cached[0] is not limits:
+            cached = (limits, np.array([limits.hip_angle[0], limits.knee_angle[0]]),
+                      np.array([limits.hip_angle[1], limits.knee_angle[1]]))
+            self._angle_range_of = cached
+        return cached[1], cached[2]
 
     def _start_watchdog(self) -> Watchdog:
         """Start the watchdog (streaming drivers, once their loop runs)."""

@@ -159,10 +159,16 @@ class Participant:
     #: ``[offset, cos 2πφ, sin 2πφ, cos 4πφ, sin 4πφ]``, RMS 1 per joint.
     mismatch_shape: np.ndarray
 
-    def mismatch(self, leg: int, phase: np.ndarray) -> np.ndarray:
-        """``A·P(φ)`` of one leg, (len(phase), 2) radians, before learning and fatigue."""
+    def mismatch(self, leg: int, phase: np.ndarray, basis: np.ndarray | None = None
+                 ) -> np.ndarray:
+        """``A·P(φ)`` of one leg, (len(phase), 2) radians, before learning and fatigue.
+
+        ``basis``: ``fourier_basis(phase, MISMATCH_HARMONICS)`` if the caller has it
+        (the trial's per-stride variation has as many harmonics); else computed here.
+        """
         phase = np.asarray(phase, dtype=float)
-        basis = fourier_basis(phase, MISMATCH_HARMONICS)
+        if basis is None or basis.shape != (len(phase), 1 + 2 * MISMATCH_HARMONICS):
+            basis = fourier_basis(phase, MISMATCH_HARMONICS)
         shape = np.einsum("nb,jb->nj", basis, self.mismatch_shape[leg])  # no BLAS
         amplitude = np.radians(np.asarray(self.mismatch_deg, dtype=float))
         return amplitude * heel_strike_taper(phase)[:, None] * shape

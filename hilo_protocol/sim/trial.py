@@ -150,11 +150,12 @@ class TrialSimulation:
             later *= w
             coef += later
             coef = np.ascontiguousarray(coef.T).reshape(-1, 2, _NB)
-            noise = np.einsum("nb,njb->nj", fourier_basis(phase, STRIDE_HARMONICS), coef)
+            basis = fourier_basis(phase, STRIDE_HARMONICS)  # the mismatch's too
+            noise = np.einsum("nb,njb->nj", basis, coef)
             # the intention is base + g·deviation: guidance removes part of the mismatch,
             # not the per-stride variation
             base = path.at_phase(phase) + sigma[:, None] * noise
-            deviation = amp[:, None] * p.mismatch(leg, phase)
+            deviation = amp[:, None] * p.mismatch(leg, phase, basis)
             sf = np.asarray(p.swing_factor)
             kh = np.asarray(p.stiffness) * (sf + (1.0 - sf) * stance_weight(phase)[:, None])
             d = self.drive[leg]
