@@ -7,6 +7,8 @@ and ``optimizer.state`` exactly when it reads ``journal.jsonl``.
 
 from __future__ import annotations
 
+import contextlib
+import importlib
 import os
 import secrets
 import signal
@@ -14,10 +16,20 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from hilo_protocol.storage.crash import crashpoint
 
+#: The C functions that ``signal.py`` wraps (CPython's ``_signal``): the wrappers convert
+#: every number to an enum and back, which made a critical section cost ~60 µs, not ~10
+#: (one per recorded second of samples, and per journal line).
+_sig: Any = signal
+with contextlib.suppress(ImportError):
+    _sig = importlib.import_module("_signal")
+
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_STOP_NUMBERS = frozenset(int(s) for s in _STOP_SIGNALS)
+_SIG_BLOCK, _SIG_SETMASK = int(signal.SIG_BLOCK), int(signal.SIG_SETMASK)
 
 
 @contextmanager
@@ -33,16 +45,17 @@ def critical_section() -> Iterator[None]:
     pending: list[int] = []
     previous: dict[int, object] = {}
     if threading.current_thread() is threading.main_thread():
-        for signum in _STOP_SIGNALS:
-            if signal.getsignal(signum) is not None:  # None: not installed from Python
-                previous[signum] = signal.signal(signum, lambda n, _f: pending.append(n))
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, set(_STOP_SIGNALS))
+        note = pending.append
+        for signum in _STOP_NUMBERS:
+            if _sig.getsignal(signum) is not None:  # None: not installed from Python
+                previous[signum] = _sig.signal(signum, lambda n, _f: note(n))
+    old = _sig.pthread_sigmask(_SIG_BLOCK, _STOP_NUMBERS)
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)  # held signals arrive (noted)
+        _sig.pthread_sigmask(_SIG_SETMASK, old)  # held signals arrive (noted)
         for number, handler in previous.items():
-            signal.signal(number, handler)  # type: ignore[arg-type]
+            _sig.signal(number, handler)
         for number in dict.fromkeys(pending):
             handler = previous.get(number)
             if callable(handler):
