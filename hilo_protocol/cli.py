@@ -428,7 +428,7 @@ def preflight(argv: list[str]) -> list[str]:
 
     Returns ``argv`` with overrides of schema keys made robust (see :func:`schema_overrides`).
     """
-    from hilo_protocol.config.load import load_yaml, register_shipped_groups
+    from hilo_protocol.config.load import read_yaml, register_shipped_groups
     from hilo_protocol.config.study import (
         register_lab_groups,
         study_overrides,
@@ -440,7 +440,7 @@ def preflight(argv: list[str]) -> list[str]:
         if not folder.is_dir():
             raise UserError(f"--config-dir {folder}: no such folder")
         for file in sorted(folder.rglob("*.yaml")):
-            load_yaml(file)
+            read_yaml(file)
     register_shipped_groups()
     register_lab_groups(folders[1:])
     _check_participant_plus(argv)

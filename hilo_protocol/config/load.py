@@ -51,16 +51,44 @@ def register_shipped_groups() -> None:
             store.store(group=group, name=file.stem, node=group_node(group, file))
 
 
-def group_node(group: str, file: Path) -> DictConfig:
-    """A group's file as the ConfigStore holds it: a study file without its ``defaults:``
-    and ``overrides:`` (the run's composition, applied by :mod:`.study`)."""
+def group_node(group: str, file: Path) -> dict[str, Any]:
+    """A group's file as the ConfigStore is given it: a study file without its
+    ``defaults:`` and ``overrides:`` (the run's composition, applied by :mod:`.study`).
+
+    Plain data (:func:`read_yaml`): the ConfigStore makes the one ``DictConfig`` of it.
+    """
     from hilo_protocol.config.study import STUDY_KEYS
 
-    node = load_yaml(file)
+    node = read_yaml(file)
     if group == "protocol":
         for key in STUDY_KEYS:
             node.pop(key, None)
     return node
+
+
+def read_yaml(file: Path) -> dict[str, Any]:
+    """Parse one YAML file as OmegaConf does (its loader: duplicate keys refused, its
+    number and boolean rules) into plain data, or raise a :class:`UserError` naming it.
+
+    What :func:`load_yaml` checks, without building a ``DictConfig`` (a tenth of the
+    time): for the preflight, which only checks that every file parses, and for the
+    ConfigStore, which builds its own.
+    """
+    from omegaconf._utils import get_yaml_loader
+
+    try:
+        with open(file, encoding="utf-8") as stream:  # the file's name in the marks
+            data = yaml.load(stream, Loader=get_yaml_loader())
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        reason = " ".join(str(exc).split())
+        raise UserError(f"malformed YAML in {file}: {reason}") from None
+    except OSError as exc:
+        raise UserError(f"{file}: cannot be read ({exc.strerror or exc})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise UserError(f"{file}: expected a mapping of keys to values")
+    return data
 
 
 def load_yaml(file: Path) -> DictConfig:
