@@ -34,6 +34,8 @@ class DeviceLimits:
     state_timeout_s: float = 0.1  # no joint state for this long → safe state
     loop_timeout_s: float = 0.1  # host loop silent for this long → safe state
     ramp_s: float = 1.0  # torque ramps up over this long at each trial's start
+    #: More of a trial's samples lost than this fraction: the trial is not completed.
+    max_lost_fraction: float = 0.05
 
     @classmethod
     def from_config(cls, cfg: Any) -> DeviceLimits:
@@ -60,12 +62,15 @@ class DeviceLimits:
             need(finite(getattr(cfg, key)) and 0.001 <= getattr(cfg, key) <= 10, key,
                  "between 0.001 and 10 s")
         need(finite(cfg.ramp_s) and 0 <= cfg.ramp_s <= 60, "ramp_s", "between 0 and 60 s")
+        need(finite(cfg.max_lost_fraction) and 0 <= cfg.max_lost_fraction < 1,
+             "max_lost_fraction", "at least 0 and less than 1")
         return cls(max_stiffness=float(cfg.max_stiffness), max_torque=float(cfg.max_torque_nm),
                    hip_angle=angle_range("hip_angle_deg"),
                    knee_angle=angle_range("knee_angle_deg"),
                    max_velocity=math.radians(cfg.max_velocity_deg_s),
                    state_timeout_s=float(cfg.state_timeout_s),
-                   loop_timeout_s=float(cfg.loop_timeout_s), ramp_s=float(cfg.ramp_s))
+                   loop_timeout_s=float(cfg.loop_timeout_s), ramp_s=float(cfg.ramp_s),
+                   max_lost_fraction=float(cfg.max_lost_fraction))
 
 
 @dataclass(frozen=True)

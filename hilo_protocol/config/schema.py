@@ -249,6 +249,9 @@ class DeviceLimitsConfig:
     state_timeout_s: float = 0.1  # watchdog: no joint state for this long → safe state
     loop_timeout_s: float = 0.1  # watchdog: host loop silent for this long → safe state
     ramp_s: float = 1.0  # every trial (so every re-arm) ramps torque up over this long
+    # a trial that lost more than this fraction of its samples (ticks the device or the
+    # loop dropped) is not completed: a device fault, not a scored trial
+    max_lost_fraction: float = 0.05
 
 
 @dataclass

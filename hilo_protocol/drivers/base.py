@@ -13,6 +13,7 @@ Arrays use anatomical order: legs ``(left, right)`` × joints ``(hip, knee)``.
 from __future__ import annotations
 
 import logging
+import math
 from abc import ABC, abstractmethod
 from typing import Any
 
@@ -158,7 +159,7 @@ class DeviceDriver(ABC):
         except BaseException:  # Ctrl-C, SIGTERM, the operator's stop
             self.safe_state()
             raise
-        return self._finish(result)
+        return self._finish(self._count_lost(result, safe))
 
     def rest(self, duration_s: float) -> None:
         """The participant rests (a break) for ``duration_s`` seconds, device unloaded.
@@ -293,6 +294,21 @@ class DeviceDriver(ABC):
         k = command.stiffness if command.assisted else np.zeros((2, 2))
         b = damping(k, self.context.controller.critical_damping)
         return TrialResult(SampleBlock.concatenate(seen), k.copy(), b, completed=False)
+
+    def _count_lost(self, result: TrialResult, command: TrialCommand) -> TrialResult:
+        """A trial that ended but lost more samples than ``device.limits.max_lost_fraction``
+        allows (ticks the device or the loop dropped) is not completed: its cost would be
+        scored on what is left. The samples lost are journaled with every trial."""
+        expected = max(round(command.duration_s * self.context.rate_hz), 0)
+        lost = max(expected - len(result.samples), 0)
+        result.diagnostics = {**result.diagnostics, "lost_samples": lost}
+        fraction = self.context.limits.max_lost_fraction
+        if result.completed and lost > math.floor(fraction * expected + 1e-9):
+            result.completed = False
+            result.fault = (f"lost {lost} of {expected} samples ({lost / expected:.1%}; "
+                            f"device.limits.max_lost_fraction allows {fraction:.1%})")
+            log.warning("trial %s: %s", command.step_id, result.fault)
+        return result
 
     def _finish(self, result: TrialResult) -> TrialResult:
         fault = self.safety.fault

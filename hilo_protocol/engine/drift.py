@@ -20,8 +20,10 @@ from hilo_protocol.reference_path import ReferencePath
 SECTIONS = ("controller", "cost", "optimizer", "protocol")
 PARTICIPANT_KEYS = ("id", "trained_leg", "untrained_stiffness", "seed", "model")
 DEVICE_KEYS = ("rate_hz", "limits")
-#: Protocol keys that change how the operator is asked, not what is optimised.
-OPERATOR_KEYS = ("protocol.prompts", "protocol.review")
+#: Protocol keys that change how the operator is asked, not what is optimised, and the
+#: guard that refuses a trial with too many samples lost (it decides whether a trial is
+#: run again, not how it is scored; studies begun before it resume under it).
+OPERATOR_KEYS = ("protocol.prompts", "protocol.review", "device.limits.max_lost_fraction")
 
 
 def _flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
