@@ -495,6 +495,7 @@ def advance_legs(path: np.ndarray, chunks: np.ndarray, ints: np.ndarray,
         kernel(path, chunks, ints, consts, drive, bounds, state, torque, out, n0, n1)
         compile_seconds = time.perf_counter() - start
         stats = getattr(kernel, "stats", None)
-        loaded_from_cache = bool(stats is not None and stats.cache_hits)
+        loaded_from_cache = None if kernel_kind == "aot" else bool(
+            stats is not None and stats.cache_hits)
         return
     kernel(path, chunks, ints, consts, drive, bounds, state, torque, out, n0, n1)
