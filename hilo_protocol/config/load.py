@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -77,7 +78,8 @@ def read_yaml(file: Path) -> dict[str, Any]:
     from omegaconf._utils import get_yaml_loader
 
     try:
-        with open(file, encoding="utf-8") as stream:  # the file's name in the marks
+        # absolute, as OmegaConf.load opens it: the same name in the error's marks
+        with open(os.path.abspath(file), encoding="utf-8") as stream:
             data = yaml.load(stream, Loader=get_yaml_loader())
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         reason = " ".join(str(exc).split())
@@ -92,15 +94,14 @@ def read_yaml(file: Path) -> dict[str, Any]:
 
 
 def load_yaml(file: Path) -> DictConfig:
-    """Load one YAML file, or raise a :class:`UserError` naming it."""
+    """Load one YAML file (what ``OmegaConf.load`` does: :func:`read_yaml`, then one
+    ``DictConfig``), or raise a :class:`UserError` naming it."""
+    data = read_yaml(file)
     try:
-        node = OmegaConf.load(file)
-    except (yaml.YAMLError, OmegaConfBaseException) as exc:
+        return OmegaConf.create(data)
+    except OmegaConfBaseException as exc:
         reason = " ".join(str(exc).split())
         raise UserError(f"malformed YAML in {file}: {reason}") from None
-    if not isinstance(node, DictConfig):
-        raise UserError(f"{file}: expected a mapping of keys to values")
-    return node
 
 
 def config_yaml(app: Any) -> str:
