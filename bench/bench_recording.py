@@ -380,9 +380,17 @@ def main() -> None:
         some = captured[:8]
         m = sum(len(b) for _, bl in some for b in bl)
         print(f"\nchunk span (lz4; first {len(some)} trials, {m} samples):")
-        for span in (0.01, 0.1, 1.0):
-            seconds, _ = replay(plan, some, folder / f"span{span}", message_span_s=span)
-            print(f"  {span:5.2f} s of samples per chunk: {seconds / m * 1e6:6.2f} µs/sample")
+        base = None
+        for span in (1.0, 0.1, 0.01):  # pace_s=0: a chunk per span at any speed
+            seconds, _ = replay(plan, some, folder / f"span{span}", message_span_s=span,
+                                pace_s=0.0)
+            base = base or seconds
+            print(f"  {span:5.2f} s of samples per chunk: {seconds / m * 1e6:6.2f} µs/sample"
+                  f" ({seconds / base:.3f}× the 1-s chunks)")
+        seconds, _ = replay(plan, some, folder / "paced", pace_s=0.5)
+        print(f"  paced (the default; this replay is faster than real time, so a chunk per "
+              f"60 s or per attempt): {seconds / m * 1e6:6.2f} µs/sample "
+              f"({seconds / base:.3f}×)")
         compare_strategies(some, folder, sim_s / n * 1e6, args.repeat)
 
 

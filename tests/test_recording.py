@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import dataclasses
 import json
 import os
 import random
@@ -131,7 +132,10 @@ class Session:
 
 
 def new_recorder(folder: ParticipantFolder, session: int = 1, **options: Any) -> Recorder:
+    """A recorder of day 1 on a fake wall clock; a chunk per second of samples, as at
+    the device's pace (``pace_s=0``), unless ``options`` say otherwise."""
     clock = iter(range(1_700_000_000_000_000_000, 1 << 62, 1_000_000))
+    options = {"pace_s": 0.0, **options}
     return Recorder(recording_path(folder.recordings, 1, session), config_yaml=CONFIG_YAML,
                     plan=PLAN, participant="S1", study="test", day=1,
                     wall_ns=lambda: next(clock), **options)
@@ -235,6 +239,41 @@ def test_seeking_reader_lists_topics_and_schemas(folder: ParticipantFolder) -> N
                      if set(c.message_index_offsets) == {topics["/joint_samples"].id}]
     assert len(sample_chunks) == 3 * 20
     assert all(c.message_end_time - c.message_start_time < 10**9 for c in sample_chunks)
+
+
+def _sample_chunk_spans(path: Path) -> list[float]:
+    """Seconds of samples each chunk of ``/joint_samples`` holds, in file order."""
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    [channel] = [c.id for c in summary.channels.values() if c.topic == "/joint_samples"]
+    return [round((c.message_end_time - c.message_start_time) / 1e9 + 0.01, 2)
+            for c in summary.chunk_indexes if set(c.message_index_offsets) == {channel}]
+
+
+@pytest.mark.parametrize(("seconds_per_block", "spans"), [
+    (0.0, [60.0, 60.0, 30.0]),  # faster than real time: 60-s chunks, then the rest
+    (0.002, [60.0, 60.0, 30.0]),  # 500× real time: as fast, as far as the pace goes
+    (1.0, [1.0] * 150),  # at the device's pace: a chunk per second of samples
+    (0.25, [1.0] * 150),  # 4× real time: still a chunk per second (two at a time)
+])
+def test_chunks_of_samples_follow_the_wall_clock(tmp_path: Path, seconds_per_block: float,
+                                                 spans: list[float]) -> None:
+    """A chunk per second of samples at the device's pace (what a kill -9 can lose in
+    the lab), at most 60 s of samples a chunk and one per attempt faster than that."""
+    folder = ParticipantFolder(tmp_path / "S1")
+    now = [0.0]
+    step = dataclasses.replace(STEPS[0], duration_s=150.0)
+    with new_recorder(folder, pace_s=0.5, monotonic=lambda: now[0]) as r:
+        Session(r).emit("trial_started", step=step.id, day=1, attempt=1)
+        for block in split(make_samples(1, 150.0, stiffness_of(step)), [100]):
+            now[0] += seconds_per_block
+            r.on_samples(step, block)
+        Session(r).emit("trial_completed", step=step.id, day=1, attempt=1)
+    [path] = list_recordings(folder)
+    assert _sample_chunk_spans(path) == spans
+    trial = load_trial(folder, step.id)
+    assert len(trial) == 15_000 and np.all(np.diff(trial.time_s) > 0)
 
 
 def ros2_messages(path: Path, topics: list[str] | None = None

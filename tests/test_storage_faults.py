@@ -333,7 +333,7 @@ def test_a_recorder_on_a_full_disk_raises_once_and_keeps_what_it_wrote(
     where = mount_tmpfs(tmp_path / "fs", "256k")
     recorder = Recorder(where / "d1-session01.mcap", config_yaml="participant: {id: S1}\n",
                         plan=PLAN, participant="S1", study="quick", day=1,
-                        compression="none")
+                        compression="none", pace_s=0.0)  # a chunk per second of samples
     recorder.on_event({"seq": 1, "event": "trial_started", "step": STEPS[0].id, "attempt": 1})
     block = make_samples(1, 20.0, np.array([[100.0, 100.0], [0.0, 0.0]]))
     with pytest.raises(StorageError, match=r"d1-session01\.mcap: no space left on device"):

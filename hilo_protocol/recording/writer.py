@@ -3,10 +3,16 @@
 Joint samples go to ``/joint_samples``, one message per sample (CDR, see
 :mod:`.joint_sample`), written a chunk at a time by :class:`.bulk.BulkWriter`.
 
-Crash behaviour: samples are written in chunks of at most ``message_span_s`` (1 s) of
-samples, and the MCAP chunk is ended and handed to the OS after every such chunk and
-every event, so a ``kill -9`` loses at most the last second of samples and never a
-completed trial; the file is fsync'd when a trial or session ends.
+Crash behaviour: the samples of a trial attempt are written as MCAP chunks, each ended and
+handed to the OS at once, as is every event; the file is fsync'd when a trial or session
+ends. A chunk is written once the buffered samples span ``message_span_s`` (1 s) *and* at
+least ``pace_s`` (0.5 s) of wall time has passed since the last chunk of samples, or once
+they span ``max_chunk_s`` (60 s), or when the attempt ends. At the device's pace (the lab,
+``realtime=true``) that is a chunk per second of samples, so a ``kill -9`` loses at most
+the last second of samples; a simulation faster than real time writes a chunk per 60 s
+of samples or per attempt (a chunk per second cost it ~0.3 ms a second of samples), so
+a ``kill -9`` there loses at most the unfinished attempt's samples, which the resume
+walks again. A completed trial is never lost.
 :meth:`Recorder.close` (also on Ctrl-C) writes the summary and index. A file without
 them (a killed session) is still read by :mod:`hilo_protocol.recording.reader`, which
 falls back to a linear read.
@@ -94,7 +100,8 @@ class _Attempt:
     stiffness: np.ndarray | None = None  # commanded at trial_started
     buffer: list[SampleBlock] = field(default_factory=list)
     buffered: int = 0
-    per_message: int = 0  # samples per chunk, known once the sample period is
+    per_message: int = 0  # samples in message_span_s, known once the sample period is
+    per_chunk: int = 0  # samples in max_chunk_s
     end_ns: int = 0
 
 
@@ -104,20 +111,28 @@ class Recorder:
     def __init__(self, path: Path, *, config_yaml: str, plan: DayPlan, participant: str,
                  study: str, day: int, history: Iterable[dict[str, Any]] = (),
                  compression: str = "lz4", message_span_s: float = 1.0,
-                 fsync: bool = True, wall_ns: Callable[[], int] = time.time_ns) -> None:
+                 pace_s: float = 0.5, max_chunk_s: float = 60.0, fsync: bool = True,
+                 wall_ns: Callable[[], int] = time.time_ns,
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
         """Open a new file at ``path`` (or a free sibling name) and write the session's
         config and plan.
 
         ``history`` is the journal so far: it lets ``/optimizer`` name the population of a
-        generation asked in an earlier session. ``compression`` and ``message_span_s``
-        (at most this much of samples per chunk of ``/joint_samples``) are
+        generation asked in an earlier session. ``compression`` and the chunking of
+        ``/joint_samples`` (``message_span_s``, ``pace_s``, ``max_chunk_s``: see the module's
+        docstring; ``pace_s=0`` writes a chunk per ``message_span_s`` at any speed) are
         described in ``docs/recordings.md``; ``fsync=False`` skips the fsync at the end of
-        each trial; ``wall_ns`` is the wall clock (ns since the epoch), for tests.
+        each trial; ``wall_ns`` is the wall clock (ns since the epoch) and ``monotonic``
+        the clock of ``pace_s`` (s), for tests.
         Errors writing the file are raised as :class:`StorageError` (the session stops
         safely); a file that cannot even be started is removed again."""
         self.message_span_s = float(message_span_s)
+        self.pace_s = float(pace_s)
+        self.max_chunk_s = max(float(max_chunk_s), self.message_span_s)
         self._fsync = fsync
         self._wall_ns = wall_ns
+        self._monotonic = monotonic
+        self._chunk_written = monotonic()  # when the last chunk of samples was written
         self._lock = threading.RLock()
         self._closed = False
         self.failure: StorageError | None = None
@@ -231,9 +246,16 @@ class Recorder:
         a.buffer.append(block)
         a.buffered += len(block)
         if not a.per_message:
-            a.per_message = self._samples_per_message(a.buffer)
-        while a.per_message and a.buffered >= a.per_message:
-            self._write_samples(a, a.per_message)
+            a.per_message = self._samples_in(a.buffer, self.message_span_s)
+            a.per_chunk = self._samples_in(a.buffer, self.max_chunk_s)
+            if not a.per_message:
+                return  # one sample so far: its period is not known yet
+        while a.buffered >= a.per_chunk:
+            self._write_samples(a, a.per_chunk)
+        if (a.buffered >= a.per_message
+                and self._monotonic() - self._chunk_written >= self.pace_s):
+            while a.buffered >= a.per_message:  # at the device's pace: a second a chunk
+                self._write_samples(a, a.per_message)
 
     def close(self) -> None:
         """Write the buffered samples, the summary and the index; close the file.
@@ -274,14 +296,15 @@ class Recorder:
         self.close()
 
     # -- samples -------------------------------------------------------------------------
-    def _samples_per_message(self, blocks: list[SampleBlock]) -> int:
+    def _samples_in(self, blocks: list[SampleBlock], span_s: float) -> int:
+        """How many samples ``span_s`` holds at the period of ``blocks`` (0: not known)."""
         times = np.concatenate([b.time_s for b in blocks])
         if times.size < 2:
             return 0
         period = float(times[-1] - times[0]) / (times.size - 1)
         if not period > 0:
             return int(times.size)
-        return max(1, round(self.message_span_s / period))
+        return max(1, round(span_s / period))
 
     def _write_samples(self, a: _Attempt, count: int) -> None:
         """Write the first ``count`` buffered samples of ``a`` as one chunk, a message each."""
@@ -299,6 +322,7 @@ class Recorder:
         period = float(times[-1] - times[0]) / (len(times) - 1) if len(times) > 1 else 0.0
         a.end_ns = max(a.end_ns, a.origin_ns + round((float(times[-1]) + period) * 1e9))
         self._cursor = max(self._cursor, a.end_ns)
+        self._chunk_written = self._monotonic()
         crashpoint("recorder.after_samples")
 
     def _end_attempt(self) -> None:
