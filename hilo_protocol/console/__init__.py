@@ -12,10 +12,21 @@
 See ``docs/console.md``.
 """
 
-from hilo_protocol.console.control import REVIEW_TIMEOUT_S, KeyOperator
-from hilo_protocol.console.live import LiveConsole, run_live
-from hilo_protocol.console.state import SessionView
-from hilo_protocol.console.summary import DaySummary, day_summary
+from typing import TYPE_CHECKING
+
+from hilo_protocol.lazy import lazy_exports
+
+if TYPE_CHECKING:
+    from hilo_protocol.console.control import REVIEW_TIMEOUT_S, KeyOperator
+    from hilo_protocol.console.live import LiveConsole, run_live
+    from hilo_protocol.console.state import SessionView
+    from hilo_protocol.console.summary import DaySummary, day_summary
+
+# imported on first use: console=plain prints the day's summary without loading rich
+__getattr__ = lazy_exports(__name__, {
+    "REVIEW_TIMEOUT_S": "control", "KeyOperator": "control", "LiveConsole": "live",
+    "run_live": "live", "SessionView": "state", "DaySummary": "summary",
+    "day_summary": "summary"})
 
 __all__ = ["REVIEW_TIMEOUT_S", "DaySummary", "KeyOperator", "LiveConsole", "SessionView",
            "day_summary", "run_live"]

@@ -8,17 +8,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-from rich.console import Group, RenderableType
-from rich.panel import Panel
-from rich.table import Table
-from rich.text import Text
+from typing import TYPE_CHECKING, Any
 
 from hilo_protocol.console.state import k_text
 from hilo_protocol.engine.progress import progress_from_events
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event
+
+if TYPE_CHECKING:
+    from rich.console import RenderableType
 
 
 def count(n: int, noun: str) -> str:
@@ -67,6 +65,11 @@ class DaySummary:
 
     def table(self) -> RenderableType:
         """The summary as a rich panel with a table of the validation costs."""
+        from rich.console import Group  # rich only for the rich console's summary
+        from rich.panel import Panel
+        from rich.table import Table
+        from rich.text import Text
+
         head = Table.grid(padding=(0, 2))
         head.add_column(style="dim")
         head.add_column()

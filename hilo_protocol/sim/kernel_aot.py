@@ -31,6 +31,30 @@ def source_digest() -> str:
     return hashlib.sha256((folder() / "loop.py").read_bytes()).hexdigest()
 
 
+#: The lines of ``/proc/cpuinfo`` that say which CPU this is and what it can do.
+_CPUINFO_KEYS = ("vendor_id", "cpu family", "model", "model name", "stepping", "flags")
+
+
+def cpu_fingerprint(cpuinfo: Path = Path("/proc/cpuinfo")) -> str | None:
+    """SHA-256 of the first processor's identity and flags in ``cpuinfo`` (None where
+    there is none, e.g. not Linux): the same digest is the same CPU to the compiler,
+    told without loading LLVM (≈ 0.1 s) as :func:`host_cpu` does."""
+    try:
+        with open(cpuinfo, encoding="utf-8", errors="replace") as fh:
+            lines = []
+            for line in fh:
+                if not line.strip():
+                    break  # the first processor's block only: every core is alike
+                key, _, value = line.partition(":")
+                if key.strip() in _CPUINFO_KEYS:
+                    lines.append(f"{key.strip()}:{value.strip()}")
+    except OSError:
+        return None
+    if not any(line.startswith("flags:") for line in lines):
+        return None
+    return hashlib.sha256("\n".join(lines).encode()).hexdigest()
+
+
 def host_cpu() -> tuple[str, str]:
     """This machine's CPU as LLVM names it: (name, features), as the manifest records it."""
     import llvmlite.binding as llvm  # ≈ 0.05 s, against numba's ≈ 0.9 s
@@ -49,12 +73,15 @@ def load() -> tuple[Callable[..., None] | None, str]:
         return None, f"unreadable manifest {manifest_file}: {exc}"
     if not isinstance(manifest, dict) or manifest.get("source_sha256") != source_digest():
         return None, "built from another version of loop.py"
-    try:
-        cpu = host_cpu()
-    except ImportError as exc:
-        return None, f"cannot tell the CPU: {exc}"
-    if (manifest.get("cpu"), manifest.get("cpu_features")) != cpu:
-        return None, f"built for another CPU ({manifest.get('cpu')}, this one is {cpu[0]})"
+    fingerprint = manifest.get("cpu_fingerprint")
+    if fingerprint is None or fingerprint != cpu_fingerprint():  # else: the very CPU
+        try:
+            cpu = host_cpu()
+        except ImportError as exc:
+            return None, f"cannot tell the CPU: {exc}"
+        if (manifest.get("cpu"), manifest.get("cpu_features")) != cpu:
+            return None, (f"built for another CPU ({manifest.get('cpu')}, this one is "
+                          f"{cpu[0]})")
     try:
         module = importlib.import_module(f"{__package__}.{MODULE}")
     except ImportError as exc:

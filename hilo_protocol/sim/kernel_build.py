@@ -69,6 +69,7 @@ def build(folder: Path) -> list[Path]:
         "source_sha256": kernel_aot.source_digest(),
         "cpu": llvm.get_host_cpu_name(),
         "cpu_features": llvm.get_host_cpu_features().flatten(),
+        "cpu_fingerprint": kernel_aot.cpu_fingerprint(),
         "numba": numba.__version__,
     }, indent=1) + "\n")
     return [module, manifest]
