@@ -55,6 +55,9 @@ class ReferencePath:
             raise ValueError("a reference path must contain only finite angles")
         pts.setflags(write=False)
         object.__setattr__(self, "points", pts)
+        rows = np.ascontiguousarray(pts.T)  # (2, M): hip, knee, for at_phase_rows
+        rows.setflags(write=False)
+        object.__setattr__(self, "_rows", rows)
 
     @property
     def size(self) -> int:
@@ -62,13 +65,22 @@ class ReferencePath:
         return int(self.points.shape[0])
 
     def at_phase(self, phase: np.ndarray) -> np.ndarray:
-        """Reference pose (radians) at gait phases in [0, 1), linearly interpolated."""
+        """Reference pose (radians) at gait phases in [0, 1), linearly interpolated:
+        shape ``(*phase.shape, 2)``, the last axis (hip, knee)."""
+        return np.moveaxis(self.at_phase_rows(phase), 0, -1)
+
+    def at_phase_rows(self, phase: np.ndarray) -> np.ndarray:
+        """:meth:`at_phase` with the joints first: shape ``(2, *phase.shape)``, rows hip
+        and knee (numpy's loops run along a trial's samples, not along two joints)."""
         phase = np.mod(np.asarray(phase, dtype=float), 1.0)
         pos = phase * self.size
-        i0 = np.floor(pos).astype(int) % self.size
+        whole = np.floor(pos)
+        i0 = whole.astype(np.intp) % self.size
         i1 = (i0 + 1) % self.size
-        frac = (pos - np.floor(pos))[..., None]
-        pose: np.ndarray = self.points[i0] * (1.0 - frac) + self.points[i1] * frac
+        frac = pos - whole
+        rows: np.ndarray = self._rows  # type: ignore[attr-defined]  # set in __post_init__
+        pose: np.ndarray = (np.take(rows, i0, axis=1) * (1.0 - frac)
+                            + np.take(rows, i1, axis=1) * frac)
         return pose
 
     def closest_point(self, q: np.ndarray) -> np.ndarray:

@@ -77,7 +77,7 @@ further — the paper adjusted its path to each subject there.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -129,7 +129,7 @@ class SimState:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain floats, ints and lists."""
-        d = asdict(self)
+        d = {f.name: getattr(self, f.name) for f in fields(self)}  # the lists are rebuilt
         for name in ("cocontraction", "guidance", "felt_stiffness"):
             d[name] = [[float(x) for x in leg] for leg in getattr(self, name)]
         for name in ("learn_fast", "learn_slow", "fatigue", "behaviour", "walked_s",

@@ -166,12 +166,18 @@ class Participant:
         ``basis``: ``fourier_basis(phase, MISMATCH_HARMONICS)`` if the caller has it
         (the trial's per-stride variation has as many harmonics); else computed here.
         """
+        return self.mismatch_rows(leg, phase, basis).T
+
+    def mismatch_rows(self, leg: int, phase: np.ndarray, basis: np.ndarray | None = None
+                      ) -> np.ndarray:
+        """:meth:`mismatch` with the joints first: (2, len(phase)), rows hip and knee."""
         phase = np.asarray(phase, dtype=float)
         if basis is None or basis.shape != (len(phase), 1 + 2 * MISMATCH_HARMONICS):
             basis = fourier_basis(phase, MISMATCH_HARMONICS)
         shape = np.einsum("nb,jb->nj", basis, self.mismatch_shape[leg])  # no BLAS
         amplitude = np.radians(np.asarray(self.mismatch_deg, dtype=float))
-        return amplitude * heel_strike_taper(phase)[:, None] * shape
+        out: np.ndarray = (amplitude[:, None] * heel_strike_taper(phase)) * shape.T
+        return out
 
 
 def heel_strike_taper(phase: np.ndarray) -> np.ndarray:

@@ -153,18 +153,17 @@ class TrialSimulation:
             basis = fourier_basis(phase, STRIDE_HARMONICS)  # the mismatch's too
             noise = np.einsum("nb,njb->nj", basis, coef)
             # the intention is base + g·deviation: guidance removes part of the mismatch,
-            # not the per-stride variation
-            base = path.at_phase(phase) + sigma[:, None] * noise
-            deviation = amp[:, None] * p.mismatch(leg, phase, basis)
-            sf = np.asarray(p.swing_factor)
-            kh = np.asarray(p.stiffness) * (sf + (1.0 - sf) * stance_weight(phase)[:, None])
+            # not the per-stride variation. Joints first (rows hip, knee), so numpy's
+            # loops run along the samples; the same arithmetic, element for element.
             d = self.drive[leg]
-            d[0:2] = base.T  # intention (hip, knee)
-            d[2:4] = deviation.T  # mismatch
-            d[4:6] = kh.T  # human stiffness
+            np.add(path.at_phase_rows(phase), sigma * noise.T, out=d[0:2])  # intention
+            np.multiply(amp, p.mismatch_rows(leg, phase, basis), out=d[2:4])  # mismatch
+            sf = np.asarray(p.swing_factor, dtype=float)[:, None]
+            np.multiply(np.asarray(p.stiffness, dtype=float)[:, None],
+                        sf + (1.0 - sf) * stance_weight(phase), out=d[4:6])  # human stiffness
             bounds.append(np.nonzero(np.diff(stride) > 0)[0])  # the step into a new stride
             g = np.asarray(state.guidance[leg], dtype=float)
-            q = base[0] + g * deviation[0]  # sample 0: on the intention, at its velocity
+            q = d[0:2, 0] + g * d[2:4, 0]  # sample 0: on the intention, at its velocity
             # [q0, q1, w0, w1 (velocity − intended), Δq0, Δq1 (previous sample), Δq̇0,
             #  Δq̇1 (filtered), m_hip, m_knee, g_hip, g_knee, K_felt hip, knee, Σu² hip,
             #  knee, samples in the stride, stride-boundary index, intention at the current
