@@ -8,10 +8,10 @@ Drivers are imported lazily, and an import failure becomes one clear :class:`Use
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import entry_points
 
 from hilo_protocol.drivers.base import DeviceContext, DeviceDriver
 from hilo_protocol.errors import UserError
+from hilo_protocol.plugins import plugin_entry_points
 
 #: Built-in drivers: name → "module:Class".
 BUILTIN_DRIVERS: dict[str, str] = {
@@ -25,8 +25,8 @@ ENTRY_POINT_GROUP = "hilo_protocol.drivers"
 def available_drivers() -> dict[str, str]:
     """Every driver name known, built-in and from entry points."""
     found = dict(BUILTIN_DRIVERS)
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        found.setdefault(ep.name, ep.value)
+    for name, value in plugin_entry_points(ENTRY_POINT_GROUP):
+        found.setdefault(name, value)
     return found
 
 

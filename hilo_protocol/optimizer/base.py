@@ -27,10 +27,11 @@ import numbers
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 from typing import ClassVar
 
 import numpy as np
+
+from hilo_protocol.plugins import plugin_entry_points
 
 __all__ = [
     "SNAPSHOT_FORMAT_VERSION",
@@ -60,9 +61,9 @@ ENTRY_POINT_GROUP = "hilo_protocol.optimizers"
 
 def _registry() -> dict[str, tuple[str, str]]:
     found = dict(BUILTIN_OPTIMIZERS)
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        module_name, _, class_name = ep.value.partition(":")
-        found.setdefault(ep.name, (module_name.strip(), class_name.strip()))
+    for name, value in plugin_entry_points(ENTRY_POINT_GROUP):
+        module_name, _, class_name = value.partition(":")
+        found.setdefault(name, (module_name.strip(), class_name.strip()))
     return found
 
 
