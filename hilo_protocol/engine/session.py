@@ -44,7 +44,7 @@ from hilo_protocol.engine.optimizer_state import (
     save_snapshot,
 )
 from hilo_protocol.engine.progress import Progress, progress_from_events
-from hilo_protocol.engine.trials_table import render_trials_csv, write_trials_csv
+from hilo_protocol.engine.trials_table import TrialsTable, render_trials_csv, write_trials_csv
 from hilo_protocol.errors import (
     EXIT_DEVICE_FAULT,
     EXIT_INTERNAL_ERROR,
@@ -433,9 +433,11 @@ class Session:
             with storage_errors(state):
                 save_snapshot(state, optimizer, self.owner, journal.events)
 
+        rows = TrialsTable()
+
         def after_trial(events: list[Event]) -> None:
             with storage_errors(table):
-                write_trials_csv(table, events)
+                rows.write(table, events)
 
         engine = Engine(EngineParts(
             app=app, plan=prep.plan, weights=build_cost_weights(app), journal=journal,
