@@ -11,6 +11,7 @@ raises is detached and journaled (``observer_failed``), never a fault of the tri
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -201,13 +202,17 @@ class Engine:
                   device_state=self.p.driver.state())
 
     def _wait(self, seconds: float) -> bool:
-        """Let ``seconds`` pass on the clock, polling commands; True if skipped."""
+        """Let ``seconds`` pass on the clock, polling commands; True if skipped.
+
+        Wall time is polled every ``POLL_S``; simulated time passes at once, after one
+        poll (polling it in steps only spent the process's time: 3,000 polls a break)."""
         end = self.p.clock.now() + seconds
+        step = math.inf if isinstance(self.p.clock, SimulatedClock) else POLL_S
         while (left := end - self.p.clock.now()) > 0:
             if self._handle_commands() == Command.skip:
                 log.info("break skipped by the operator")
                 return True
-            self.p.clock.sleep(min(POLL_S, left))
+            self.p.clock.sleep(min(step, left))
         return False
 
     # -- trials ------------------------------------------------------------------------
