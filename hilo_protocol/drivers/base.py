@@ -245,14 +245,16 @@ class DeviceDriver(ABC):
             return
         limits = self.context.limits
         angle = np.asarray(block.angle, dtype=float)
-        lo, hi = self._angle_range(limits)
-        inside = (angle >= lo) & (angle <= hi)  # NaN compares False
+        flat = angle.reshape(-1)  # (sample, leg, joint) in order: a view of a block
+        lo, hi = self._angle_bounds(limits, flat.size)
+        inside = np.greater_equal(flat, lo)  # NaN compares False
+        inside &= np.less_equal(flat, hi)
         if not inside.all():
-            bad = ~inside.all(axis=(1, 2))
+            bad = ~inside.reshape(angle.shape).all(axis=(1, 2))
             self.safety.check_joint_state(angle[int(np.argmax(bad))])
             return
         torque = np.asarray(block.torque, dtype=float)
-        if not np.all(np.abs(torque) <= limits.max_torque * (1 + 1e-9)):  # NaN fails too
+        if not np.less_equal(np.abs(torque), limits.max_torque * (1 + 1e-9)).all():  # NaN too
             self.safety.trip(Fault(FaultKind.driver_error, "the device reported torque "
                                    f"outside ±{limits.max_torque:g} Nm"))
 
@@ -264,6 +266,16 @@ class DeviceDriver(ABC):
                       np.array([limits.hip_angle[1], limits.knee_angle[1]]))
             self._angle_range_of = cached
         return cached[1], cached[2]
+
+    def _angle_bounds(self, limits: DeviceLimits, size: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_angle_range` repeated for ``size`` flat (sample, leg, joint) angles:
+        one comparison along a block, not numpy's slow loops over two joints."""
+        cached = getattr(self, "_angle_bounds_of", None)
+        if cached is None or cached[0] is not limits or cached[1] != size:
+            lo, hi = self._angle_range(limits)
+            cached = (limits, size, np.tile(lo, size // 2), np.tile(hi, size // 2))
+            self._angle_bounds_of = cached
+        return cached[2], cached[3]
 
     def _start_watchdog(self) -> Watchdog:
         """Start the watchdog (streaming drivers, once their loop runs)."""
