@@ -176,7 +176,7 @@ class Participant:
             basis = fourier_basis(phase, MISMATCH_HARMONICS)
         shape = np.einsum("nb,jb->nj", basis, self.mismatch_shape[leg])  # no BLAS
         amplitude = np.radians(np.asarray(self.mismatch_deg, dtype=float))
-        out: np.ndarray = (amplitude[:, None] * heel_strike_taper(phase)) * shape.T
+        out: np.ndarray = (amplitude.reshape(-1, 1) * heel_strike_taper(phase)) * shape.T
         return out
 
 

@@ -158,8 +158,8 @@ class TrialSimulation:
             d = self.drive[leg]
             np.add(path.at_phase_rows(phase), sigma * noise.T, out=d[0:2])  # intention
             np.multiply(amp, p.mismatch_rows(leg, phase, basis), out=d[2:4])  # mismatch
-            sf = np.asarray(p.swing_factor, dtype=float)[:, None]
-            np.multiply(np.asarray(p.stiffness, dtype=float)[:, None],
+            sf = np.asarray(p.swing_factor, dtype=float).reshape(-1, 1)  # (joint, 1) or (1, 1)
+            np.multiply(np.asarray(p.stiffness, dtype=float).reshape(-1, 1),
                         sf + (1.0 - sf) * stance_weight(phase), out=d[4:6])  # human stiffness
             bounds.append(np.nonzero(np.diff(stride) > 0)[0])  # the step into a new stride
             g = np.asarray(state.guidance[leg], dtype=float)
