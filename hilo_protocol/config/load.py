@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from hydra.core.config_store import ConfigStore
+from hydra.core.config_store import ConfigNode, ConfigStore
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
@@ -46,10 +46,52 @@ def register_shipped_groups() -> None:
     They become the ``protocol`` and ``device`` groups, so ``protocol=NAME`` and
     ``device=NAME`` select them, beside any a lab adds with ``--config-dir``.
     """
-    store = ConfigStore.instance()
     for group, folder in _GROUP_DIRS.items():
         for file in sorted(folder().glob("*.yaml")):
-            store.store(group=group, name=file.stem, node=group_node(group, file))
+            store_group_file(group, file.stem, file)
+
+
+class _FileConfigNode(ConfigNode):
+    """A ConfigStore entry whose ``DictConfig`` is built from its file on first use.
+
+    ``ConfigStore.store`` builds every option's ``DictConfig`` at once (~15 ms each); a
+    run composes one option of a group. Hydra reaches an entry only through
+    ``ConfigStore.load``, which copies it and reads ``node``: built here then, once (the
+    copies share the built node, which ``load`` deep-copies as for any entry).
+    """
+
+    def __init__(self, name: str, group: str, file: Path) -> None:
+        self._built: list[Any] = []  # shared by copy.copy: built once for all copies
+        self._source = (group, file)
+        super().__init__(name=name, node=None, group=group, package=None,  # type: ignore[arg-type]
+                         provider="hilo_protocol")
+
+    @property  # type: ignore[override]
+    def node(self) -> Any:
+        """The option's config, as ``ConfigStore.store`` would have built it."""
+        own = self.__dict__.get("_own_node")
+        if own is not None:
+            return own
+        if not self._built:
+            self._built.append(OmegaConf.structured(group_node(*self._source)))
+        return self._built[0]
+
+    @node.setter
+    def node(self, value: Any) -> None:
+        self.__dict__["_own_node"] = value  # the copy ConfigStore.load hands out
+
+
+def store_group_file(group: str, name: str, file: Path) -> None:
+    """Put ``file`` in Hydra's ConfigStore as option ``name`` of ``group``, built when a
+    run composes it (what ``ConfigStore.store(group, name, node)`` does, on demand)."""
+    store = ConfigStore.instance()
+    if not hasattr(store, "repo") or not hasattr(store, "load"):  # not the Hydra we know
+        store.store(group=group, name=name, node=group_node(group, file))
+        return
+    cur = store.repo
+    for part in group.split("/"):
+        cur = cur.setdefault(part, {})
+    cur[f"{name}.yaml"] = _FileConfigNode(f"{name}.yaml", group, file)
 
 
 def group_node(group: str, file: Path) -> dict[str, Any]:

@@ -85,13 +85,12 @@ def register_lab_groups(folders: list[Path]) -> None:
     Hydra itself reads ``<config-dir>/<group>/``; the plural folders, the spelling of the
     shipped ``protocols/`` and ``devices/``, are registered here, so both work.
     """
-    from hilo_protocol.config.load import group_node
+    from hilo_protocol.config.load import store_group_file
 
-    store = ConfigStore.instance()
     for group in LAB_GROUPS:
         for name, file in lab_group_files(folders, group).items():
             if file.parent.name != group:  # the plural folder
-                store.store(group=group, name=name, node=group_node(group, file))
+                store_group_file(group, name, file)
 
 
 def searched_folders(group: str, folders: list[Path]) -> str:
