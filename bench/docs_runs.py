@@ -93,6 +93,7 @@ class Speed:
     inproc_record_s: float  # run_session both days, recording on
     inproc_norecord_s: float  # and off
     real_s: float  # the protocol's real duration (trials and breaks)
+    kernel_s: float  # the compiled closed loop's own time, both days (in-process, no recording)
     machine: str
     notes: list[str] = field(default_factory=list)
 
@@ -193,7 +194,7 @@ class Runs:
         self.log("speed: 60-s trials, compiled and pure Python")
         bench_sim.timed_trials(1, 1, True)  # path tables, imports, the compiled kernel
         trial = [t for s in range(1, 6) for t in bench_sim.timed_trials(s, 6, True)]
-        kernel = [t for s in range(1, 6) for t in bench_sim.kernel_seconds(s, 6, True)]
+        loops = [t for s in range(1, 6) for t in bench_sim.kernel_seconds(s, 6, True)]
         os.environ[loop.NO_JIT_ENV] = "1"
         try:
             python = [t for s in range(1, 4) for t in bench_sim.kernel_seconds(s, 1, False)]
@@ -208,14 +209,16 @@ class Runs:
         one = bench_protocol.run_cli_all(root / "all")
         bench_protocol.run_in_process(root / "warm-up", record=False)
         rec = bench_protocol.run_in_process(root / "rec", record=True)
-        norec = bench_protocol.run_in_process(root / "norec", record=False)
+        kernel = [0.0]
+        with bench_protocol.timed_kernel(kernel):
+            norec = bench_protocol.run_in_process(root / "norec", record=False)
         return Speed(
-            trial_ms=1000 * statistics.median(trial), loop_ms=1000 * statistics.median(kernel),
+            trial_ms=1000 * statistics.median(trial), loop_ms=1000 * statistics.median(loops),
             python_ms=1000 * statistics.median(python),
             cli_wall_s=sum(cli_wall.values()), cli_cpu_s=sum(cli_cpu.values()),
             all_wall_s=None if one is None else one[0], all_cpu_s=None if one is None else one[1],
             inproc_record_s=sum(rec[0].values()), inproc_norecord_s=sum(norec[0].values()),
-            real_s=sum(real_days.values()), machine=machine())
+            real_s=sum(real_days.values()), kernel_s=kernel[0], machine=machine())
 
 
 def shipped_app(participant: str) -> Any:

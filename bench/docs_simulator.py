@@ -66,13 +66,21 @@ def speed(runs: Runs) -> str:
             f"| the closed loop in pure Python (`HILO_NO_JIT=1`) | {s.python_ms:.0f} ms "
             f"({s.python_ms / s.loop_ms:.0f}× the compiled) |",
             f"| CLI `day=1` then `day=2`, recording on (two processes) | "
-            f"{s.cli_wall_s:.1f} s wall, {s.cli_cpu_s:.1f} s CPU: {real / s.cli_wall_s:,.0f}× |"]
+            f"{s.cli_wall_s:.1f} s wall, {s.cli_cpu_s:.1f} s CPU: {real / s.cli_wall_s:,.0f}×, "
+            f"{s.cli_wall_s / s.kernel_s:.1f}× the loop |"]
     if s.all_wall_s is not None and s.all_cpu_s is not None:
         rows.append(f"| the same in one process, `day=all` | {s.all_wall_s:.1f} s wall, "
-                    f"{s.all_cpu_s:.1f} s CPU: {real / s.all_wall_s:,.0f}× |")
+                    f"{s.all_cpu_s:.1f} s CPU: {real / s.all_wall_s:,.0f}×, "
+                    f"{s.all_wall_s / s.kernel_s:.1f}× the loop |")
     rows.append(f"| in-process `run_session`, both days, with / without recording | "
                 f"{s.inproc_record_s:.1f} / {s.inproc_norecord_s:.1f} s: "
-                f"{real / s.inproc_record_s:,.0f}× / {real / s.inproc_norecord_s:,.0f}× |")
+                f"{real / s.inproc_record_s:,.0f}× / {real / s.inproc_norecord_s:,.0f}×, "
+                f"{s.inproc_record_s / s.kernel_s:.1f}× / "
+                f"{s.inproc_norecord_s / s.kernel_s:.1f}× the loop |")
+    rows.append(f"| the compiled closed loop alone, both days (the limit) | {s.kernel_s:.2f} s: "
+                f"{real / s.kernel_s:,.0f}× |")
     rows += ["", f"Measured by `bench/regenerate_docs.py` ({s.machine}), one run each; the "
-             f"protocol is {real:,.0f} s of trials and breaks."]
+             f"protocol is {real:,.0f} s of trials and breaks. \"× the loop\" is a wall time "
+             "over the compiled closed loop's own time in the same run (the in-process run "
+             "without recording): what moves less with a shared machine's speed."]
     return "\n".join(rows)
