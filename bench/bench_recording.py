@@ -34,7 +34,7 @@ from hilo_protocol.controller import ControllerSettings
 from hilo_protocol.core_types import SampleBlock, TrialCommand
 from hilo_protocol.day_plan import DayPlan, Step, compile_day
 from hilo_protocol.device_context import DeviceContext, DeviceLimits
-from hilo_protocol.recording import Recorder, joint_sample
+from hilo_protocol.recording import Recorder, bulk, joint_sample
 from hilo_protocol.recording.bulk import BulkWriter
 from hilo_protocol.reference_path import ReferencePath, path_from_fourier
 from hilo_protocol.storage.events import EventName
@@ -377,6 +377,15 @@ def main() -> None:
                                    compression=compression)
             print(f"{compression:<11} {seconds / n * 1e6:9.2f} {seconds / sim_s:12.3f} "
                   f"{size / n:12.1f}")
+        original_level = bulk.LZ4_LEVEL
+        bulk.LZ4_LEVEL = 0
+        try:
+            seconds, size = replay(plan, captured, folder / "lz4-level0", compression="lz4")
+        finally:
+            bulk.LZ4_LEVEL = original_level
+        print(f"{'lz4 lvl 0':<11} {seconds / n * 1e6:9.2f} {seconds / sim_s:12.3f} "
+              f"{size / n:12.1f}   (lz4's default level; the recorder uses "
+              f"{original_level})")
         some = captured[:8]
         m = sum(len(b) for _, bl in some for b in bl)
         print(f"\nchunk span (lz4; first {len(some)} trials, {m} samples):")

@@ -38,6 +38,10 @@ _MESSAGE_HEAD = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"),
 _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel, byte length of the entries
 _CHUNK_HEAD = struct.Struct("<BQQQQII")  # ..., start, end, size, CRC, compression's length
 _U64 = struct.Struct("<Q")
+#: lz4's fast mode for the chunks of samples (a negative level is lz4's "acceleration"):
+#: on a 60-s trial's messages ~1.7x the default level's speed for ~6 % more bytes; any
+#: lz4 reader decompresses it (``bench/bench_recording.py`` compares it with level 0).
+LZ4_LEVEL = -4
 
 
 @functools.lru_cache(maxsize=64)
@@ -138,7 +142,7 @@ class BulkWriter(Writer):
 
     def _compress(self, data: bytes | memoryview) -> tuple[str, bytes | memoryview]:
         if self._bulk_compression == CompressionType.LZ4 and _lz4 is not None:
-            return "lz4", _lz4.compress(data)
+            return "lz4", _lz4.compress(data, compression_level=LZ4_LEVEL)
         if self._bulk_compression == CompressionType.ZSTD and _zstd is not None:
             return "zstd", _zstd.compress(data)
         return "", data
