@@ -61,7 +61,9 @@ def study(tmp_path_factory: pytest.TempPathFactory) -> CLI:
         run = cli.run("+participant=S1", f"day={day}", *SHORT)
         assert run.returncode == 0, run.stderr
     for pid in ("S2", "S3"):
-        killed = cli.run(f"+participant={pid}", "day=1", *SHORT, HILO_CRASH_AT=KILL_AT)
+        # a chunk per second of samples, as in the lab: the kill cuts a trial's samples
+        killed = cli.run(f"+participant={pid}", "day=1", *SHORT, HILO_CRASH_AT=KILL_AT,
+                         HILO_RECORDING_PACE_S="0")
         assert killed.returncode == -9, killed.stderr
     run = cli.run("+participant=S3", "day=1", *SHORT)
     assert run.returncode == 0, run.stderr

@@ -840,3 +840,15 @@ def test_a_killed_format_1_file_converts_as_far_as_it_reads(tmp_path: Path) -> N
     first = load_trial(tmp_path / "out" / "S1", "d1/bout1/trial1")
     assert first.complete and np.array_equal(first.angle, load_trial(
         FORMAT_1, "d1/bout1/trial1").angle)
+
+
+def test_the_session_pace_comes_from_the_environment() -> None:
+    from hilo_protocol.errors import UserError
+    from hilo_protocol.recording.writer import DEFAULT_PACE_S, PACE_ENV, pace_from_env
+
+    assert pace_from_env({}) == DEFAULT_PACE_S == pace_from_env({PACE_ENV: " "})
+    assert pace_from_env({PACE_ENV: "0"}) == 0.0
+    assert pace_from_env({PACE_ENV: "2.5"}) == 2.5
+    for bad in ("-1", "fast", "nan", "inf"):
+        with pytest.raises(UserError, match=PACE_ENV):
+            pace_from_env({PACE_ENV: bad})

@@ -63,6 +63,7 @@ from hilo_protocol.errors import (
 )
 from hilo_protocol.optimizer import Optimizer, OptimizerSettings
 from hilo_protocol.recording import Recorder, recording_path
+from hilo_protocol.recording.writer import pace_from_env
 from hilo_protocol.reference_path import ReferencePath
 from hilo_protocol.seeds import derive_seed
 from hilo_protocol.storage.atomic import atomic_write, critical_section
@@ -411,7 +412,8 @@ class Session:
         recorder = Recorder(recording_path(prep.folder.recordings, prep.plan.day, session_number),
                             config_yaml=config_yaml(app),
                             plan=prep.plan, participant=app.participant.id,
-                            study=app.protocol.name, day=prep.plan.day, history=journal.events)
+                            study=app.protocol.name, day=prep.plan.day, history=journal.events,
+                            pace_s=pace_from_env())
         try:
             critical = Subscriber(recorder, "recorder", critical=True)  # observers.py
             code = self._run(journal, [*observers, critical], operator, session_number)

@@ -34,10 +34,11 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,7 +50,7 @@ from mcap.writer import CompressionType
 from hilo_protocol import __version__
 from hilo_protocol.core_types import SampleBlock
 from hilo_protocol.day_plan import DayPlan, Step
-from hilo_protocol.errors import StorageError, storage_errors
+from hilo_protocol.errors import StorageError, UserError, storage_errors
 from hilo_protocol.recording import joint_sample
 from hilo_protocol.recording.bulk import BulkWriter
 from hilo_protocol.recording.schemas import (
@@ -70,6 +71,27 @@ _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 #: Write buffer of the file: a whole message's chunk fits, so each flush is one write.
 _BUFFER_BYTES = 256 * 1024
 _IDENTITY = ("generation", "bout", "candidate", "sampled", "condition", "round")
+#: Wall seconds between chunks of samples faster than the device's pace (``pace_s``).
+DEFAULT_PACE_S = 0.5
+#: Environment variable that sets the session's ``pace_s``: ``0`` writes a chunk per
+#: second of samples at any speed, as in the lab (what the crash tests of a simulated
+#: session cut mid-trial).
+PACE_ENV = "HILO_RECORDING_PACE_S"
+
+
+def pace_from_env(environ: Mapping[str, str] = os.environ) -> float:
+    """The recorder's ``pace_s`` for a session: :data:`PACE_ENV`, else the default."""
+    text = environ.get(PACE_ENV, "").strip()
+    if not text:
+        return DEFAULT_PACE_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise UserError(f"{PACE_ENV}={text!r}: expected seconds >= 0 (0: a chunk per "
+                        "second of samples at any speed)")
+    return value
 
 
 def recording_path(recordings: Path, day: int, session: int) -> Path:
@@ -111,7 +133,8 @@ class Recorder:
     def __init__(self, path: Path, *, config_yaml: str, plan: DayPlan, participant: str,
                  study: str, day: int, history: Iterable[dict[str, Any]] = (),
                  compression: str = "lz4", message_span_s: float = 1.0,
-                 pace_s: float = 0.5, max_chunk_s: float = 60.0, fsync: bool = True,
+                 pace_s: float = DEFAULT_PACE_S, max_chunk_s: float = 60.0,
+                 fsync: bool = True,
                  wall_ns: Callable[[], int] = time.time_ns,
                  monotonic: Callable[[], float] = time.monotonic) -> None:
         """Open a new file at ``path`` (or a free sibling name) and write the session's
