@@ -39,8 +39,8 @@ _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel, byte length of 
 _CHUNK_HEAD = struct.Struct("<BQQQQII")  # ..., start, end, size, CRC, compression's length
 _U64 = struct.Struct("<Q")
 #: lz4's fast mode for the chunks of samples (a negative level is lz4's "acceleration"):
-#: on a 60-s trial's messages ~1.7x the default level's speed for ~6 % more bytes; any
-#: lz4 reader decompresses it (``bench/bench_recording.py`` compares it with level 0).
+#: faster than the default level for a few percent more bytes; any lz4 reader
+#: decompresses it (``bench/bench_recording.py`` compares it with level 0).
 LZ4_LEVEL = -4
 
 
