@@ -175,8 +175,9 @@ def test_without_real_time_scheduling_it_runs_anyway_and_says_so_once(
     try:
         assert os.sched_getscheduler(driver.loop_pid) == os.SCHED_OTHER
         notices = driver.take_notices()
-        assert [event for event, _ in notices] == ["realtime_refused"]
-        assert notices[0][1]["reason"].startswith("EPERM")
+        assert [notice.kind for notice in notices] == ["realtime_refused"]
+        assert notices[0].reason.startswith("EPERM")
+        assert notices[0].pid == driver.loop_pid
         assert driver.take_notices() == []  # once
         warned = [r for r in caplog.records if "WITHOUT real-time scheduling" in r.message]
         assert len(warned) == 1

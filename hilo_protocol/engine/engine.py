@@ -37,8 +37,8 @@ from hilo_protocol.errors import (
 from hilo_protocol.optimizer import Optimizer
 from hilo_protocol.scoring import condition_stiffness, leg_stiffness, score_trial
 from hilo_protocol.seeds import derive_seed
+from hilo_protocol.storage import events as ev
 from hilo_protocol.storage.crash import crashpoint
-from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event, Journal
 
 log = logging.getLogger(__name__)
@@ -79,18 +79,19 @@ class Engine:
         self._progress = Progress()
 
     # -- journal + observers ---------------------------------------------------------
-    def emit(self, event: EventName, **fields: Any) -> Event:
+    def emit(self, event: ev.JournalEvent) -> Event:
         """Journal an event durably, then tell the observers (isolated: see
-        :class:`~hilo_protocol.engine.observers.Observers`).
+        :class:`~hilo_protocol.engine.observers.Observers`); returns the journal's record.
 
-        ``event`` must be declared in :class:`EventName` (a ``ValueError`` otherwise).
+        ``event`` is one of :mod:`~hilo_protocol.storage.events`' dataclasses, so its
+        name and fields are checked where it is made.
         """
-        record = self.p.journal.append(EventName(event), **fields)
+        record = self.p.journal.append_event(event)
         self.observers.event(record)
         return record
 
     def _journal_failure(self, failure: ObserverFailure) -> None:
-        self.emit(EventName.observer_failed, day=self.p.plan.day, **failure.fields())
+        self.emit(ev.ObserverFailed(day=self.p.plan.day, **failure.fields()))
 
     @property
     def progress(self) -> Progress:
@@ -115,11 +116,12 @@ class Engine:
         progress = self.progress
         if self.p.plan.day not in progress.days_completed:
             best = progress.best()
-            self.emit(EventName.day_completed, day=self.p.plan.day,
-                      best=None if best is None else {
-                          "step": best["step"], "stiffness": best["trained_stiffness"],
-                          "cost": best["cost"]["total"]},
-                      last_mean=progress.last_mean(), device_state=self.p.driver.state())
+            self.emit(ev.DayCompleted(
+                day=self.p.plan.day,
+                best=None if best is None else {
+                    "step": best["step"], "stiffness": best["trained_stiffness"],
+                    "cost": best["cost"]["total"]},
+                last_mean=progress.last_mean(), device_state=self.p.driver.state()))
 
     # -- the operator ------------------------------------------------------------------
     def prompt_for(self, step: Step) -> str | None:
@@ -164,8 +166,8 @@ class Engine:
 
         Waiting for a person is wall-clock time whatever the engine's clock is.
         """
-        where = {"step": step.id} if step is not None else {}
-        self.emit(EventName.session_paused, day=self.p.plan.day, **where)
+        where = step.id if step is not None else ev.ABSENT
+        self.emit(ev.SessionPaused(day=self.p.plan.day, step=where))
         log.info("paused; resume to continue")
         while True:
             raise_pending_stop()
@@ -173,7 +175,7 @@ class Engine:
             if command == Command.stop:
                 raise SessionInterrupted("operator stop")
             if command == Command.resume:
-                self.emit(EventName.session_resumed, day=self.p.plan.day, **where)
+                self.emit(ev.SessionResumed(day=self.p.plan.day, step=where))
                 log.info("resumed")
                 return
             time.sleep(POLL_S)
@@ -189,17 +191,17 @@ class Engine:
         pending = self.progress.pending_start(step.id)
         started_at = float(pending["started_at"]) if pending else time.time()
         if pending is None:
-            self.emit(EventName.break_started, step=step.id, day=step.day,
-                      duration_s=step.duration_s, started_at=started_at)
+            self.emit(ev.BreakStarted(step=step.id, day=step.day, duration_s=step.duration_s,
+                                      started_at=started_at))
         self.p.driver.safe_state()
         self.p.driver.rest(step.duration_s)
         remaining = min(step.duration_s, max(0.0, step.duration_s - (time.time() - started_at)))
         if not isinstance(self.p.clock, SimulatedClock) and pending is None:
             remaining = step.duration_s
         skipped = self._wait(remaining)
-        self.emit(EventName.break_completed, step=step.id, day=step.day, duration_s=step.duration_s,
-                  rested_s=round(time.time() - started_at, 3), skipped=skipped,
-                  device_state=self.p.driver.state())
+        self.emit(ev.BreakCompleted(step=step.id, day=step.day, duration_s=step.duration_s,
+                                    rested_s=round(time.time() - started_at, 3),
+                                    skipped=skipped, device_state=self.p.driver.state()))
 
     def _wait(self, seconds: float) -> bool:
         """Let ``seconds`` pass on the clock, polling commands; True if skipped.
@@ -230,9 +232,9 @@ class Engine:
             raise RuntimeError(f"optimiser is at generation {opt.generation + 1}, "
                                f"the plan at {generation}")
         candidates = opt.ask()
-        self.emit(EventName.generation_asked, generation=generation, candidates=[
+        self.emit(ev.GenerationAsked(generation=generation, candidates=[
             {"index": c.index, "sampled": list(c.sampled), "applied": list(c.applied)}
-            for c in candidates])
+            for c in candidates]))
         self.p.save_optimizer(opt)
         return self.progress.generations[generation]
 
@@ -258,8 +260,8 @@ class Engine:
         untrained = participant.untrained_stiffness if assisted else 0.0
         stiffness = leg_stiffness(trained_k or [0.0, 0.0], untrained, self.trained_index)
         attempt = self.progress.aborted.get(step.id, 0) + 1
-        self.emit(EventName.trial_started, step=step.id, day=step.day, phase=str(step.phase),
-                  attempt=attempt, stiffness=stiffness.tolist(), **identity)
+        self.emit(ev.TrialStarted(step=step.id, day=step.day, phase=str(step.phase),
+                                  attempt=attempt, stiffness=stiffness.tolist(), **identity))
         command = TrialCommand(step_id=step.id, duration_s=step.duration_s, stiffness=stiffness,
                                assisted=assisted,
                                seed=derive_seed("trial", self.app.protocol.name,
@@ -269,20 +271,21 @@ class Engine:
                                              on_block=lambda b: self._samples(step, b))
         except TrialRejected:
             self.p.driver.safe_state()
-            self.emit(EventName.trial_aborted, step=step.id, day=step.day, attempt=attempt,
-                      reason="rejected by the operator")
+            self.emit(ev.TrialAborted(step=step.id, day=step.day, attempt=attempt,
+                                      reason="rejected by the operator"))
             return self.run_trial(step)
         crashpoint("trial.after_samples")
         if not result.completed:
-            self.emit(EventName.trial_aborted, step=step.id, day=step.day, attempt=attempt,
-                      reason=result.fault or "device did not complete the trial",
-                      n_samples=len(result.samples), diagnostics=result.diagnostics)
+            self.emit(ev.TrialAborted(step=step.id, day=step.day, attempt=attempt,
+                                      reason=result.fault or "device did not complete the trial",
+                                      n_samples=len(result.samples),
+                                      diagnostics=result.diagnostics))
             raise DeviceFault(result.fault or f"trial {step.id} did not complete")
         cost = score_trial(result.samples, result.stiffness, step.discard_s, self.trained_index,
                            self.app.cost.legs, self.p.weights)
         applied = result.stiffness[self.trained_index]
-        completed = self.emit(
-            EventName.trial_completed, step=step.id, day=step.day, phase=str(step.phase),
+        completed = self.emit(ev.TrialCompleted(
+            step=step.id, day=step.day, phase=str(step.phase),
             attempt=attempt, status="completed", **identity,
             trained_stiffness=[float(applied[0]), float(applied[1])],
             stiffness=np.asarray(result.stiffness).tolist(),
@@ -291,10 +294,10 @@ class Engine:
                   "stiffness": cost.stiffness},
             n_samples=len(result.samples), discard_s=step.discard_s,
             diagnostics=result.diagnostics,
-            device_state=self.p.driver.state())
+            device_state=self.p.driver.state()))
         if self.app.protocol.review and not self.p.operator.review(completed):
-            self.emit(EventName.trial_rejected, step=step.id, day=step.day, attempt=attempt,
-                      reason="rejected by the operator")
+            self.emit(ev.TrialRejected(step=step.id, day=step.day, attempt=attempt,
+                                       reason="rejected by the operator"))
             return self.run_trial(step)
         self.p.after_trial(self.p.journal.events)
         if step.phase == Phase.optimisation:
@@ -316,10 +319,10 @@ class Engine:
         assert opt is not None
         ordered = [costs[i] for i in range(len(record.candidates))]
         tell_optimizer(opt, step.generation, ordered)
-        self.emit(EventName.generation_told, generation=step.generation, costs=ordered,
-                  mean=[float(x) for x in opt.mean], sigma=float(opt.sigma),
-                  covariance=np.asarray(opt.covariance).tolist(),
-                  recommended=[float(x) for x in opt.recommendation], status=opt.status())
+        self.emit(ev.GenerationTold(
+            generation=step.generation, costs=ordered, mean=[float(x) for x in opt.mean],
+            sigma=float(opt.sigma), covariance=np.asarray(opt.covariance).tolist(),
+            recommended=[float(x) for x in opt.recommendation], status=opt.status()))
         self.p.save_optimizer(opt)
 
 

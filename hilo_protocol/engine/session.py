@@ -66,10 +66,11 @@ from hilo_protocol.recording import Recorder, recording_path
 from hilo_protocol.recording.writer import pace_from_env
 from hilo_protocol.reference_path import ReferencePath
 from hilo_protocol.seeds import derive_seed
+from hilo_protocol.storage import events as ev
 from hilo_protocol.storage.atomic import atomic_write, critical_section
 from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.folder import ParticipantFolder, remove_made
-from hilo_protocol.storage.journal import Event, Journal, read_journal
+from hilo_protocol.storage.journal import Event, Journal, check_events, read_journal
 from hilo_protocol.storage.lock import ParticipantLock
 
 if TYPE_CHECKING:
@@ -134,6 +135,7 @@ def prepare(app: AppConfig, check_earlier_days: bool = True) -> Prepared:
     """
     folder = ParticipantFolder.of(app.data_dir, app.protocol.name, app.participant.id)
     events = read_journal(folder.journal).events
+    check_events(events, folder.journal)
     check_journal_owner(events, app.participant.id, app.protocol.name, folder.journal)
     path_file = pin_path_file(app.path, journaled_path_file(events), app.participant.id,
                               app.accept_config_change)
@@ -217,9 +219,9 @@ def _resume_bookkeeping(engine: Engine, prep: Prepared) -> None:
     for step in prep.plan.steps:
         start = progress.pending_start(step.id)
         if start is not None and start["event"] == EventName.trial_started:
-            engine.emit(EventName.trial_aborted, step=step.id, day=step.day,
-                        attempt=start.get("attempt", 1),
-                        reason="the previous process ended during the trial")
+            engine.emit(ev.TrialAborted(step=step.id, day=step.day,
+                                        attempt=start.get("attempt", 1),
+                                        reason="the previous process ended during the trial"))
 
 
 def incomplete_earlier_days(prep: Prepared) -> list[int]:
@@ -392,7 +394,7 @@ class Session:
         except SessionInterrupted as stop:  # while the session was being set up or closed
             stop_handled()
             with critical_section():
-                journal.append(EventName.session_interrupted, day=day, reason=stop.signal_name)
+                journal.append_event(ev.SessionInterrupted(day=day, reason=stop.signal_name))
             log.warning("stopped (%s) outside a step; rerun the same command to resume",
                         stop.signal_name)
             return EXIT_INTERRUPTED
@@ -448,41 +450,40 @@ class Session:
             clock=self.clock))
         try:
             config_file = _write_config_copy(prep, session_number)
-            engine.emit(EventName.session_started, day=day, resumed=progress.sessions > 0,
-                        pid=os.getpid(), host=socket.gethostname(), version=__version__,
-                        config_file=config_file, settings=prep.settings,
-                        stale_lock=self.lock.previous_holder, message=describe_resume(prep),
-                        path_file=prep.path_file.journal() if prep.path_file else None)
-            for event, fields in getattr(driver, "take_notices", list)():
-                engine.emit(EventName(event), **fields)  # e.g. realtime_refused, once
+            engine.emit(ev.SessionStarted(
+                day=day, resumed=progress.sessions > 0, pid=os.getpid(),
+                host=socket.gethostname(), version=__version__, config_file=config_file,
+                settings=prep.settings, stale_lock=self.lock.previous_holder,
+                message=describe_resume(prep),
+                path_file=prep.path_file.journal() if prep.path_file else None))
+            for notice in getattr(driver, "take_notices", list)():
+                engine.emit(notice)  # e.g. realtime_refused, once
             if self.lsl is not None:  # how the markers' LSL times map onto the journal's
-                engine.emit(EventName.lsl_clock_mapped, day=day, **self.lsl.clock_mapping())
+                engine.emit(ev.LslClockMapped(day=day, **self.lsl.clock_mapping()))
             if self.snapshot_rejected is not None:
-                engine.emit(EventName.optimizer_state_rejected, reason=self.snapshot_rejected)
+                engine.emit(ev.OptimizerStateRejected(reason=self.snapshot_rejected))
             if prep.drift:
-                engine.emit(EventName.config_change_accepted, changes=prep.drift)
+                engine.emit(ev.ConfigChangeAccepted(changes=prep.drift))
             if day not in progress.plans:
-                engine.emit(EventName.day_planned, day=day,
-                            steps=[s.id for s in prep.plan.steps],
-                            validation_order=[[str(c) for c in r]
-                                              for r in prep.plan.validation_order],
-                            duration_s=prep.plan.duration_s)
+                engine.emit(ev.DayPlanned(
+                    day=day, steps=[s.id for s in prep.plan.steps],
+                    validation_order=[[str(c) for c in r] for r in prep.plan.validation_order],
+                    duration_s=prep.plan.duration_s))
             _resume_bookkeeping(engine, prep)
             _catch_up_trials_csv(table, journal.events)
             driver.start_day(prep.plan.day, progress.device_state)
             engine.run()
             after_trial(journal.events)
             if self.lsl is not None:  # again at the end: the two clocks' drift over the day
-                engine.emit(EventName.lsl_clock_mapped, day=day, **self.lsl.clock_mapping())
-            engine.emit(EventName.session_ended, day=day, status=EventName.day_completed.value)
+                engine.emit(ev.LslClockMapped(day=day, **self.lsl.clock_mapping()))
+            engine.emit(ev.SessionEnded(day=day, status=EventName.day_completed.value))
             return 0
         except SessionInterrupted as stop:
             return self._interrupted(engine, driver, stop)
         except DeviceFault as fault:
             with critical_section():
                 _stop_safely(engine, driver, f"device fault: {fault}")
-                engine.emit(EventName.session_interrupted, day=day,
-                            reason=f"device fault: {fault}")
+                engine.emit(ev.SessionInterrupted(day=day, reason=f"device fault: {fault}"))
             log.error("device fault: %s — device in safe state; rerun to resume", fault)
             return EXIT_DEVICE_FAULT
         except StorageError as error:
@@ -490,7 +491,7 @@ class Session:
                 # journaled if the journal still takes it; else the resume finds the
                 # trial unfinished and journals it then
                 _stop_safely(engine, driver, f"storage: {error}")
-                engine.emit(EventName.session_interrupted, day=day, reason=f"storage: {error}")
+                engine.emit(ev.SessionInterrupted(day=day, reason=f"storage: {error}"))
             return _storage_stopped(error)
         except Exception as bug:  # a bug of ours: safe state, journaled, one line, resumable
             wrapped = interruption_in(bug)  # or a stop that arrived where it was wrapped
@@ -504,8 +505,7 @@ class Session:
         stop_handled()
         with critical_section():
             _stop_safely(engine, driver, f"operator stop ({stop.signal_name})")
-            engine.emit(EventName.session_interrupted, day=self.prep.day,
-                        reason=stop.signal_name)
+            engine.emit(ev.SessionInterrupted(day=self.prep.day, reason=stop.signal_name))
         log.warning("session stopped safely (%s); rerun the same command to resume",
                     stop.signal_name)
         return EXIT_INTERRUPTED
@@ -527,8 +527,8 @@ class Session:
             log.debug("internal error", exc_info=bug)
         with critical_section(), contextlib.suppress(StorageError):
             _stop_safely(engine, driver, f"internal error: {what}")
-            engine.emit(EventName.session_interrupted, day=day,
-                        reason=f"internal error: {what}", traceback_file=saved)
+            engine.emit(ev.SessionInterrupted(day=day, reason=f"internal error: {what}",
+                                              traceback_file=saved))
         where = f"the traceback is in {self.prep.folder.root / saved}" if saved else \
             "the traceback could not be saved"
         log.error("internal error (a bug in hilo-protocol, not your input): %s — device in "
@@ -563,9 +563,8 @@ def _stop_safely(engine: Engine, driver: object, reason: str) -> None:
         pending = progress.pending_start(step.id) if step is not None else None
         if step is not None and pending is not None:
             if step.is_trial:
-                engine.emit(EventName.trial_aborted, step=step.id, day=step.day,
-                            attempt=pending.get("attempt", 1),
-                            reason=reason)
+                engine.emit(ev.TrialAborted(step=step.id, day=step.day,
+                                            attempt=pending.get("attempt", 1), reason=reason))
             else:
-                engine.emit(EventName.break_interrupted, step=step.id, day=step.day, reason=reason,
-                            at=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+                engine.emit(ev.BreakInterrupted(step=step.id, day=step.day, reason=reason,
+                                                at=time.strftime("%Y-%m-%dT%H:%M:%S%z")))

@@ -6,11 +6,26 @@ literals, so a misspelt name is an ``AttributeError`` where it is written, not a
 that silently never matches. Members are ``str``: ``EventName.trial_started ==
 "trial_started"``, they hash alike and encode to the same JSON, so journals read from
 disk (plain strings) compare equal and the on-disk format is unchanged.
+
+Each event is also a frozen dataclass (:class:`TrialStarted`, :class:`GenerationTold`, …)
+whose fields are the journal line's, as docs/data-layout.md lists them. The engine writes
+events only as these (``Engine.emit(TrialStarted(step=…, …))``), so a misspelt or
+forgotten field is a ``TypeError`` where the event is made. :func:`decode` turns a line
+read from disk back into its dataclass and :meth:`JournalEvent.fields` gives the line's
+fields again: ``decode(record).fields()`` is the record without its envelope (``seq``,
+``event``, ``time``, ``crc``), for journals of this release and of 0.1.0 alike.
+A field that only some lines of an event carry (the optimisation fields of a trial, the
+``step`` of a pause) is :data:`ABSENT` when a line has none: absent from the line, which
+is not the same as ``null``.
 """
 
 from __future__ import annotations
 
-from enum import StrEnum
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import Enum, StrEnum
+from typing import Any, ClassVar, Final
 
 
 class EventName(StrEnum):
@@ -59,3 +74,337 @@ class EventName(StrEnum):
     #: An observer (console, feedback page, recorder) raised and was detached.
     observer_failed = "observer_failed"
 
+
+
+class Absent(Enum):
+    """The type of :data:`ABSENT`: a field the journal line does not carry."""
+
+    ABSENT = "absent"
+
+    def __repr__(self) -> str:
+        return "ABSENT"
+
+
+#: A field that this line of its event does not carry (omitted from the line).
+ABSENT: Final = Absent.ABSENT
+
+#: The journal's own keys around an event's fields (storage/journal.py writes them).
+ENVELOPE: Final = frozenset({"seq", "event", "time", "crc"})
+
+
+class JournalEventError(ValueError):
+    """A journal line that is not a well-formed event of this release."""
+
+
+#: Event name → its dataclass; filled by :class:`JournalEvent`'s subclasses.
+EVENT_TYPES: dict[EventName, type[JournalEvent]] = {}
+
+
+@dataclass(frozen=True, kw_only=True)
+class JournalEvent:
+    """One journal event's fields (a subclass per :class:`EventName`)."""
+
+    #: The event this class is (a subclass sets it).
+    kind: ClassVar[EventName]
+    #: Fields of a line read from disk that this release does not know (written by a
+    #: newer one): kept, so the line's fields come back whole.
+    extra: Mapping[str, Any] = field(default_factory=dict, repr=False)
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.kind in EVENT_TYPES:
+            raise TypeError(f"{cls.kind} has two event classes: "
+                            f"{EVENT_TYPES[cls.kind].__name__} and {cls.__name__}")
+        EVENT_TYPES[cls.kind] = cls
+
+    def fields(self) -> dict[str, Any]:
+        """The journal line's fields (no envelope): every field but the :data:`ABSENT`
+        ones, then :attr:`extra`."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+               if f.name != "extra"}
+        return {**{k: v for k, v in out.items() if v is not ABSENT}, **self.extra}
+
+
+def _required(cls: type[JournalEvent]) -> list[str]:
+    return [f.name for f in dataclasses.fields(cls) if f.name != "extra"
+            and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+
+
+def decode(record: Mapping[str, Any]) -> JournalEvent:
+    """The dataclass of a journal line (a dict as :func:`read_journal` returns it).
+
+    Raises :class:`JournalEventError` naming the event and what is wrong: an ``event``
+    this release does not know, or a field its lines always carry that is missing.
+    """
+    name = record.get("event")
+    try:
+        cls = EVENT_TYPES[EventName(str(name))]
+    except ValueError:
+        raise JournalEventError(f"unknown event {name!r}") from None
+    fields = {k: v for k, v in record.items() if k not in ENVELOPE}
+    missing = [k for k in _required(cls) if k not in fields]
+    if missing:
+        raise JournalEventError(f"{name} without {', '.join(missing)}")
+    known = {f.name for f in dataclasses.fields(cls)} - {"extra"}
+    return cls(**{k: v for k, v in fields.items() if k in known},
+               extra={k: v for k, v in fields.items() if k not in known})
+
+
+# -- the events, in the order docs/data-layout.md lists them ---------------------------
+@dataclass(frozen=True, kw_only=True)
+class SessionStarted(JournalEvent):
+    """A process starts running a day."""
+
+    kind = EventName.session_started
+    day: int
+    resumed: bool
+    pid: int
+    host: str
+    version: str
+    config_file: str  # the config copy, relative to the participant's folder
+    settings: dict[str, Any]  # every config value that changes the optimisation, flat
+    stale_lock: dict[str, Any] | None  # the dead holder of the lock taken over
+    message: str
+    path_file: dict[str, Any] | None  # a CSV reference path; null for a Fourier path
+
+
+@dataclass(frozen=True, kw_only=True)
+class RealtimeRefused(JournalEvent):
+    """The CAN host loop's own process was refused real-time scheduling."""
+
+    kind = EventName.realtime_refused
+    reason: str
+    asked: str  # e.g. "SCHED_FIFO 80"
+    memory_locked: bool | None
+    pid: int | None  # the loop's process
+
+
+@dataclass(frozen=True, kw_only=True)
+class LslClockMapped(JournalEvent):
+    """LSL's clock and the wall clock read together."""
+
+    kind = EventName.lsl_clock_mapped
+    day: int
+    lsl_clock: float
+    wall_time: float
+    uncertainty_s: float
+    streams: list[dict[str, Any]]
+    liblsl: Any
+
+
+@dataclass(frozen=True, kw_only=True)
+class ConfigChangeAccepted(JournalEvent):
+    """Resumed with ``accept_config_change=true`` despite drift."""
+
+    kind = EventName.config_change_accepted
+    changes: list[str]  # "key: old → new"
+
+
+@dataclass(frozen=True, kw_only=True)
+class OptimizerStateRejected(JournalEvent):
+    """``optimizer.state`` did not match the journal; rebuilt from the journal."""
+
+    kind = EventName.optimizer_state_rejected
+    reason: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class DayPlanned(JournalEvent):
+    """The first session of a day: its steps in order."""
+
+    kind = EventName.day_planned
+    day: int
+    steps: list[str]
+    validation_order: list[list[str]]
+    duration_s: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class GenerationAsked(JournalEvent):
+    """The optimiser proposed a generation, before any of it is evaluated."""
+
+    kind = EventName.generation_asked
+    generation: int
+    candidates: list[dict[str, Any]]  # [{index, sampled, applied}]
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrialStarted(JournalEvent):
+    """A trial starts: an optimisation trial carries ``generation``, ``bout``,
+    ``candidate``, ``sampled``; any other ``condition`` and ``round``."""
+
+    kind = EventName.trial_started
+    step: str
+    day: int
+    phase: str
+    attempt: int
+    stiffness: list[list[float]]  # both legs, Nm/rad
+    generation: int | Absent = ABSENT
+    bout: int | Absent = ABSENT
+    candidate: int | Absent = ABSENT
+    sampled: list[float] | Absent = ABSENT
+    condition: str | Absent = ABSENT
+    round: int | Absent | None = ABSENT
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrialCompleted(JournalEvent):
+    """A trial ended and was scored (the identity fields as :class:`TrialStarted`)."""
+
+    kind = EventName.trial_completed
+    step: str
+    day: int
+    phase: str
+    attempt: int
+    status: str
+    trained_stiffness: list[float]  # [hip, knee], Nm/rad
+    stiffness: list[list[float]]
+    damping: list[list[float]]
+    cost: dict[str, float]  # total, effort, tracking, stiffness
+    n_samples: int
+    discard_s: float
+    diagnostics: dict[str, Any]
+    device_state: Any
+    generation: int | Absent = ABSENT
+    bout: int | Absent = ABSENT
+    candidate: int | Absent = ABSENT
+    sampled: list[float] | Absent = ABSENT
+    condition: str | Absent = ABSENT
+    round: int | Absent | None = ABSENT
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrialAborted(JournalEvent):
+    """A trial was cut short; after a device fault with its samples' count and the
+    driver's diagnostics."""
+
+    kind = EventName.trial_aborted
+    step: str
+    day: int
+    attempt: int
+    reason: str
+    n_samples: int | Absent = ABSENT
+    diagnostics: dict[str, Any] | Absent = ABSENT
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrialRejected(JournalEvent):
+    """The operator rejected a trial at review; it is re-run with the same candidate."""
+
+    kind = EventName.trial_rejected
+    step: str
+    day: int
+    attempt: int
+    reason: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class SessionPaused(JournalEvent):
+    """The operator paused (device in safe state); ``step``: the step it holds before."""
+
+    kind = EventName.session_paused
+    day: int
+    step: str | Absent = ABSENT
+
+
+@dataclass(frozen=True, kw_only=True)
+class SessionResumed(JournalEvent):
+    """The operator resumed after a pause."""
+
+    kind = EventName.session_resumed
+    day: int
+    step: str | Absent = ABSENT
+
+
+@dataclass(frozen=True, kw_only=True)
+class GenerationTold(JournalEvent):
+    """Every candidate of a generation is scored and told to the optimiser."""
+
+    kind = EventName.generation_told
+    generation: int
+    costs: list[float]  # in candidate order
+    mean: list[float]
+    sigma: float
+    covariance: list[list[float]]  # σ²C
+    #: What ``last_mean`` validates (journals before it was journaled: the mean).
+    recommended: list[float] | Absent = ABSENT
+    status: dict[str, Any] | Absent = ABSENT  # Optimizer.status()
+
+
+@dataclass(frozen=True, kw_only=True)
+class BreakStarted(JournalEvent):
+    """A break starts."""
+
+    kind = EventName.break_started
+    step: str
+    day: int
+    duration_s: float
+    started_at: float  # epoch seconds
+
+
+@dataclass(frozen=True, kw_only=True)
+class BreakInterrupted(JournalEvent):
+    """A break was cut short by a stop."""
+
+    kind = EventName.break_interrupted
+    step: str
+    day: int
+    reason: str
+    at: str  # local time, ISO 8601
+
+
+@dataclass(frozen=True, kw_only=True)
+class BreakCompleted(JournalEvent):
+    """A break ended."""
+
+    kind = EventName.break_completed
+    step: str
+    day: int
+    duration_s: float
+    rested_s: float
+    skipped: bool
+    device_state: Any
+
+
+@dataclass(frozen=True, kw_only=True)
+class DayCompleted(JournalEvent):
+    """Every step of the day is done."""
+
+    kind = EventName.day_completed
+    day: int
+    best: dict[str, Any] | None  # {step, stiffness, cost}
+    last_mean: list[float] | None
+    device_state: Any
+
+
+@dataclass(frozen=True, kw_only=True)
+class SessionInterrupted(JournalEvent):
+    """A stop, a device fault, a storage error or a bug stopped the session safely."""
+
+    kind = EventName.session_interrupted
+    day: int
+    reason: str
+    traceback_file: str | Absent | None = ABSENT  # after an internal error
+
+
+@dataclass(frozen=True, kw_only=True)
+class SessionEnded(JournalEvent):
+    """A session finished its day."""
+
+    kind = EventName.session_ended
+    day: int
+    status: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObserverFailed(JournalEvent):
+    """An observer raised and was detached (the recorder: the session stopped)."""
+
+    kind = EventName.observer_failed
+    day: int
+    observer: str
+    hook: str  # on_event or on_samples
+    error: str  # the exception's type
+    message: str
+    critical: bool
+    step: str | Absent = ABSENT  # on_samples: the trial whose samples it was given

@@ -27,6 +27,7 @@ from typing import Any
 from hilo_protocol.errors import StorageError, UserError, storage_errors
 from hilo_protocol.storage.atomic import critical_section, fsync_dir
 from hilo_protocol.storage.crash import crashpoint
+from hilo_protocol.storage.events import JournalEvent, JournalEventError, decode
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +98,20 @@ def _verify_line(path: Path, number: int, raw: bytes, expected_seq: int, is_last
     return body
 
 
+def check_events(events: list[Event], path: Path) -> None:
+    """Raise :class:`JournalCorrupt` naming the line if an event is not one this release
+    reads (:func:`~hilo_protocol.storage.events.decode`): an unknown ``event`` or a field
+    its lines always carry missing. Resume checks this before it relies on any event."""
+    for number, record in enumerate(events, start=1):
+        try:
+            decode(record)
+        except JournalEventError as error:
+            raise JournalCorrupt(
+                f"journal {path}, line {number}: {error} — it was written by another "
+                "release of hilo-protocol, or edited; resume it with the release that wrote "
+                "it, or move the participant's folder aside") from None
+
+
 class Journal:
     """An open journal for appending (after reading what is already there)."""
 
@@ -128,6 +143,11 @@ class Journal:
     def next_seq(self) -> int:
         """Sequence number the next event will get."""
         return len(self.events) + 1
+
+    def append_event(self, event: JournalEvent) -> Event:
+        """Write one typed event (:mod:`~hilo_protocol.storage.events`) durably, as
+        :meth:`append` does, and return its record."""
+        return self.append(event.kind, **event.fields())
 
     def append(self, event: str, **fields: Any) -> Event:
         """Write one event durably (flushed and fsync'd) and return it.

@@ -52,7 +52,7 @@ from hilo_protocol.drivers.can.ring import SampleRing
 from hilo_protocol.drivers.can.socket_bus import socket_pair
 from hilo_protocol.drivers.safety import Fault, FaultKind
 from hilo_protocol.errors import DeviceFault, UserError
-from hilo_protocol.storage.events import EventName
+from hilo_protocol.storage.events import RealtimeRefused
 
 log = logging.getLogger(__name__)
 
@@ -167,7 +167,7 @@ class IsolatedCan(DeviceDriver):
         self._mirroring = threading.local()
         self._closing = False
         self._dead: str | None = None
-        self._notices: list[tuple[EventName, dict[str, Any]]] = []
+        self._notices: list[RealtimeRefused] = []
         host_sock = device_sock = None
         try:
             if self.options.simulated_firmware.enabled:
@@ -206,13 +206,13 @@ class IsolatedCan(DeviceDriver):
             log.warning("the CAN host loop runs WITHOUT real-time scheduling (%s): it keeps "
                         "its deadlines only while the machine is not busy — run as root or "
                         "grant CAP_SYS_NICE / an rtprio limit (docs/can.md §10)", r["refused"])
-            self._notices.append((EventName.realtime_refused, {
-                "reason": r["refused"], "asked": f"SCHED_FIFO {self.options.rt_priority}",
-                "memory_locked": r.get("memory_locked"), "pid": r.get("pid")}))
+            self._notices.append(RealtimeRefused(
+                reason=r["refused"], asked=f"SCHED_FIFO {self.options.rt_priority}",
+                memory_locked=r.get("memory_locked"), pid=r.get("pid")))
         elif r.get("memory_refused"):
             log.warning("the CAN host loop's memory is not locked (%s)", r["memory_refused"])
 
-    def take_notices(self) -> list[tuple[EventName, dict[str, Any]]]:
+    def take_notices(self) -> list[RealtimeRefused]:
         """Events for the journal the driver has to tell once (then forgotten)."""
         notices, self._notices = self._notices, []
         return notices
