@@ -596,7 +596,9 @@ def test_prompt_and_review_in_a_terminal(cli: CLI) -> None:
 
 
 def test_ctrl_c_stops_safely_and_restores_the_terminal(cli: CLI) -> None:
-    term = Terminal(hilo(*SHORT, "realtime=true"), cli, rows=30, cols=100)
+    # a familiarisation long enough that Ctrl-C lands in it on a busy machine too
+    args = [a.replace("duration_s=2", "duration_s=60") for a in SHORT]
+    term = Terminal(hilo(*args, "realtime=true"), cli, rows=30, cols=100)
     try:
         term.wait_for(r"running: d1/familiarisation")
         term.press("\x03")

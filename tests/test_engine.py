@@ -17,6 +17,7 @@ from hilo_protocol.config.load import register_shipped_groups, validate
 from hilo_protocol.engine.session import run_session
 from hilo_protocol.errors import EXIT_INTERRUPTED, UserError
 from hilo_protocol.resources import conf_dir
+from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import read_journal
 from tests import fakes
 
@@ -194,3 +195,39 @@ def test_a_progress_extended_piece_by_piece_is_the_whole_fold(
     assert grown.folded == len(events) and grown.days_completed == {1, 2}
     with pytest.raises(ValueError, match="not the same journal"):
         grown.extend(events[:-1])
+
+
+def test_the_fold_keeps_what_the_displays_the_analysis_and_the_rehearsal_read(
+        two_days_of_events: list[dict]) -> None:
+    """One reducer for everyone: the last told generation, each day's result and the
+    completed trials by phase come from the fold, as a scan of the journal finds them."""
+    from hilo_protocol.engine.progress import progress_from_events
+
+    events = two_days_of_events
+    progress = progress_from_events(events)
+    told = [e for e in events if e["event"] == EventName.generation_told]
+    last = progress.last_told()
+    assert last is not None and last.told_event == told[-1] and last.mean == told[-1]["mean"]
+    assert [g.told_event for g in progress.generations.values()] == told
+    assert progress.day_results == {e["day"]: e for e in events
+                                    if e["event"] == EventName.day_completed}
+    completed = [e for e in events if e["event"] == EventName.trial_completed]
+    assert progress.completed_trials() == completed
+    assert progress.completed_trials("validation") == [
+        e for e in completed if e["phase"] == "validation"]
+    assert progress.optimisation_trials() == [e for e in completed if e.get("generation")]
+    assert progress_from_events(events[:3]).last_told() is None
+
+
+def test_a_rejected_attempt_is_not_a_completed_trial() -> None:
+    from hilo_protocol.engine.progress import progress_from_events
+
+    def trial(attempt: int, cost: float) -> dict:
+        return {"event": "trial_completed", "step": "d1/validation/round1/best", "day": 1,
+                "phase": "validation", "attempt": attempt, "cost": {"total": cost}}
+
+    rejected = {"event": "trial_rejected", "step": "d1/validation/round1/best", "day": 1,
+                "attempt": 1, "reason": "rejected by the operator"}
+    progress = progress_from_events([trial(1, 9.0), rejected, trial(2, 1.0)])
+    assert progress.completed_trials("validation") == [trial(2, 1.0)]
+    assert progress.completed_trials("optimisation") == []

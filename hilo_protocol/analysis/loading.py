@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from hilo_protocol.engine.progress import Progress, progress_from_events
 from hilo_protocol.engine.trials_table import render_trials_csv
 from hilo_protocol.errors import UserError
 from hilo_protocol.recording.reader import Recording, list_recordings
 from hilo_protocol.recording.schemas import Topic
-from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event, read_journal
 
 log = logging.getLogger(__name__)
@@ -153,29 +153,29 @@ def _trials_table(root: Path, events: list[Event], notes: list[str]) -> pd.DataF
     return pd.read_csv(io.BytesIO(from_journal))
 
 
-def _generations(events: list[Event], initial_mean: np.ndarray, initial_cov: np.ndarray,
+def _generations(progress: Progress, initial_mean: np.ndarray, initial_cov: np.ndarray,
                  trials: pd.DataFrame) -> list[Generation]:
     day_of = {int(g): int(d) for g, d in
               trials.dropna(subset=["generation"])[["generation", "day"]].values}
-    gens: dict[int, Generation] = {}
+    out: list[Generation] = []
     mean, cov = initial_mean, initial_cov
-    for e in events:
-        if e["event"] == EventName.generation_asked:
-            cands = sorted(e["candidates"], key=lambda c: c["index"])
-            number = int(e["generation"])
-            gens[number] = Generation(
-                number=number, day=day_of.get(number), mean=mean, covariance=cov,
-                sampled=np.array([c["sampled"] for c in cands], dtype=float),
-                applied=np.array([c["applied"] for c in cands], dtype=float),
-                costs=np.full(len(cands), np.nan))
-        elif e["event"] == EventName.generation_told and int(e["generation"]) in gens:
-            g = gens[int(e["generation"])]
-            g.told, g.costs = True, np.asarray(e["costs"], dtype=float)
-            g.mean_after = np.asarray(e["mean"], dtype=float)
-            g.covariance_after = np.asarray(e["covariance"], dtype=float)
-            g.sigma_after = float(e["sigma"])
+    for number in sorted(progress.generations):
+        record = progress.generations[number]
+        cands = sorted(record.candidates, key=lambda c: c["index"])
+        g = Generation(
+            number=number, day=day_of.get(number), mean=mean, covariance=cov,
+            sampled=np.array([c["sampled"] for c in cands], dtype=float),
+            applied=np.array([c["applied"] for c in cands], dtype=float),
+            costs=np.full(len(cands), np.nan))
+        told = record.told_event
+        if told is not None:
+            g.told, g.costs = True, np.asarray(told["costs"], dtype=float)
+            g.mean_after = np.asarray(told["mean"], dtype=float)
+            g.covariance_after = np.asarray(told["covariance"], dtype=float)
+            g.sigma_after = float(told["sigma"])
             mean, cov = g.mean_after, g.covariance_after
-    return [gens[k] for k in sorted(gens)]
+        out.append(g)
+    return out
 
 
 def _trial_start_times(root: Path) -> dict[str, float]:
@@ -236,19 +236,20 @@ def _add_times(root: Path, trials: pd.DataFrame, notes: list[str]) -> str:
 def load_participant(root: Path) -> ParticipantData:
     """Read one participant folder (raises :class:`UserError` for a corrupt journal)."""
     events = read_journal(root / "journal.jsonl").events
+    progress = progress_from_events(events)
     notes: list[str] = []
     trials = _trials_table(root, events, notes)
-    first = next((e for e in events if e["event"] == EventName.session_started), None)
+    first = progress.first_session
     settings: dict[str, Any] = (first or {}).get("settings", {})
     mean0 = np.asarray(settings.get("optimizer.mean0", [200.0, 200.0]), dtype=float)
     sigma0 = float(settings.get("optimizer.sigma0", 150.0))
     bounds = (np.asarray(settings.get("optimizer.lower", [0.0, 0.0]), dtype=float),
               np.asarray(settings.get("optimizer.upper", [400.0, 400.0]), dtype=float))
-    day_results = {int(e["day"]): e for e in events if e["event"] == EventName.day_completed}
+    day_results = progress.day_results
     timing = _add_times(root, trials, notes)
     return ParticipantData(
         id=str(settings.get("participant.id", root.name)), root=root, trials=trials,
-        generations=_generations(events, mean0, sigma0 ** 2 * np.eye(2), trials),
+        generations=_generations(progress, mean0, sigma0 ** 2 * np.eye(2), trials),
         initial_mean=mean0, initial_covariance=sigma0 ** 2 * np.eye(2), bounds=bounds,
         days_completed=sorted(day_results), day_results=day_results, timing=timing,
         notes=notes)

@@ -343,14 +343,15 @@ class SessionView:
 
     def optimiser(self) -> OptimiserView:
         """Generation g of G, σ, mean, best so far and this generation's trials."""
-        with self.lock:
-            events = list(self.events)
-            progress = self.progress
-            current = self.current()
+        with self.lock:  # the engine's thread folds events into the progress meanwhile
+            return self._optimiser(self.progress, self.current())
+
+    def _optimiser(self, progress: Progress, current: Step | None) -> OptimiserView:
         opt = self.app.optimizer
-        told = [e for e in events if e["event"] == EventName.generation_told]
-        sigma = float(told[-1]["sigma"]) if told else float(opt.sigma0)
-        mean = list(told[-1]["mean"]) if told else list(opt.mean0)
+        last = progress.last_told()
+        told = last.told_event if last is not None else None
+        sigma = float(told["sigma"]) if told else float(opt.sigma0)
+        mean = list(told["mean"]) if told else list(opt.mean0)
         generation = None
         if current is not None and current.generation is not None:
             generation = current.generation
@@ -364,9 +365,9 @@ class SessionView:
             "step": best["step"]})
         view.name = opt.name if opt.name not in ("cmaes", "cmaes_noise") else \
             f"{opt.name} ({opt.preset})"
-        if told and told[-1].get("recommended") not in (None, told[-1]["mean"]):
-            view.recommended = list(told[-1]["recommended"])
-        view.status = dict(told[-1].get("status") or {}) if told else {}
+        if told and told.get("recommended") not in (None, told["mean"]):
+            view.recommended = list(told["recommended"])
+        view.status = dict(told.get("status") or {}) if told else {}
         if generation is None:
             view.next_generation = first_today
         record = progress.generations.get(generation) if generation is not None else None

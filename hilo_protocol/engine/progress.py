@@ -23,7 +23,10 @@ class GenerationRecord:
     generation: int
     candidates: list[dict[str, Any]]
     told: bool = False
+    #: The optimiser's recommendation once told (its mean for CMA-ES).
     mean: list[float] | None = None
+    #: The ``generation_told`` event itself (costs, mean, sigma, covariance, status).
+    told_event: Event | None = None
 
 
 @dataclass
@@ -36,6 +39,7 @@ class Progress:
     generations: dict[int, GenerationRecord] = field(default_factory=dict)
     plans: dict[int, Event] = field(default_factory=dict)  # day → day_planned event
     days_completed: set[int] = field(default_factory=set)
+    day_results: dict[int, Event] = field(default_factory=dict)  # day → day_completed event
     device_state: dict[str, Any] | None = None
     first_session: Event | None = None
     sessions: int = 0
@@ -81,8 +85,19 @@ class Progress:
     def last_mean(self) -> list[float] | None:
         """The optimiser's recommendation after the last told generation (its mean for
         CMA-ES; journals written before recommendations were journaled: the mean)."""
+        last = self.last_told()
+        return last.mean if last is not None else None
+
+    def last_told(self) -> GenerationRecord | None:
+        """The generation told last (the highest told), if any."""
         told = [g for g in self.generations.values() if g.told]
-        return max(told, key=lambda g: g.generation).mean if told else None
+        return max(told, key=lambda g: g.generation) if told else None
+
+    def completed_trials(self, phase: str | None = None) -> list[Event]:
+        """The ``trial_completed`` events of the trials that count (rejected attempts are
+        left out), in the order they completed; only ``phase``'s if given."""
+        return [e for e in self.completed.values() if e["event"] == EventName.trial_completed
+                and (phase is None or e.get("phase") == phase)]
 
     def generation_costs(self, generation: int) -> dict[int, float]:
         """Candidate index → cost of the completed trials of ``generation``."""
@@ -113,8 +128,10 @@ def _apply(p: Progress, e: Event) -> None:
     elif kind == EventName.generation_told:
         record = p.generations[e["generation"]]
         record.told, record.mean = True, e.get("recommended", e["mean"])
+        record.told_event = e
     elif kind == EventName.day_completed:
         p.days_completed.add(e["day"])
+        p.day_results[e["day"]] = e
         p.device_state = e.get("device_state", p.device_state)
 
 

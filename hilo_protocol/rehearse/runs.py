@@ -18,8 +18,8 @@ import numpy as np
 
 from hilo_protocol.config.load import load_yaml, validate
 from hilo_protocol.config.schema import AppConfig
+from hilo_protocol.engine.progress import progress_from_events
 from hilo_protocol.errors import UserError
-from hilo_protocol.storage.events import EventName
 from hilo_protocol.storage.journal import Event, read_journal
 
 __all__ = ["Run", "find_runs", "load_run", "optimizer_label"]
@@ -78,27 +78,25 @@ class Run:
 
 def load_run(folder: Path) -> Run:
     """Read one participant folder; UserError naming the file if it cannot be used."""
-    read = read_journal(folder / "journal.jsonl")
-    events = read.events
-    started = [e for e in events if e["event"] == EventName.session_started]
-    if not started:
+    progress = progress_from_events(read_journal(folder / "journal.jsonl").events)
+    first = progress.first_session
+    if first is None:
         raise UserError(f"{folder}: the journal has no session")
-    config = folder / started[0].get("config_file", "sessions/d1-session01.yaml")
+    config = folder / first.get("config_file", "sessions/d1-session01.yaml")
     if not config.is_file():
         raise UserError(f"{config}: missing (the session's config copy)")
     app = validate(load_yaml(config))
-    opt = [e for e in events if e["event"] == EventName.trial_completed
-           and e.get("generation") is not None]
+    opt = progress.optimisation_trials()
     validation = [{"day": e["day"], "round": e["round"], "condition": e["condition"],
                    "cost": e["cost"]["total"], "stiffness": e["trained_stiffness"]}
-                  for e in events if e["event"] == EventName.trial_completed
-                  and e.get("phase") == "validation"]
-    return Run(folder=folder, app=app, label=optimizer_label(started[0].get("settings", {})),
+                  for e in progress.completed_trials("validation")]
+    return Run(folder=folder, app=app, label=optimizer_label(first.get("settings", {})),
                stiffness=np.array([e["trained_stiffness"] for e in opt], dtype=float
                                   ).reshape(-1, 2),
                cost=np.array([e["cost"]["total"] for e in opt], dtype=float),
                generation=np.array([e["generation"] for e in opt], dtype=int),
-               told={e["generation"]: e for e in events if e["event"] == EventName.generation_told},
+               told={g: r.told_event for g, r in progress.generations.items()
+                     if r.told_event is not None},
                validation=validation)
 
 
