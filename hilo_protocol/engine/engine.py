@@ -23,7 +23,7 @@ from hilo_protocol.clock import Clock, SimulatedClock
 from hilo_protocol.config.schema import AppConfig, Phase, PromptPoint
 from hilo_protocol.core_types import LEGS, SampleBlock, TrialCommand
 from hilo_protocol.cost import CostWeights
-from hilo_protocol.day_plan import DayPlan, Step
+from hilo_protocol.day_plan import DayPlan, Step, StepKind
 from hilo_protocol.drivers.base import DeviceDriver
 from hilo_protocol.engine.observers import Observer, ObserverFailure, Observers, Subscriber
 from hilo_protocol.engine.operator import AutoOperator, Command, Operator
@@ -77,6 +77,10 @@ class Engine:
         self._pause_pending = False  # a pause asked for during a trial, held before the next
         self.observers = Observers(parts.observers, self._journal_failure)
         self._progress = Progress()
+        #: Each kind of step's runner. A new kind of step is its runner here and the
+        #: compiler of the phase that plans it (``day_plan.PHASE_COMPILERS``).
+        self.runners: dict[StepKind, Callable[[Step], None]] = {
+            StepKind.TRIAL: self.run_trial, StepKind.BREAK: self.run_break}
 
     # -- journal + observers ---------------------------------------------------------
     def emit(self, event: ev.JournalEvent) -> Event:
@@ -108,10 +112,7 @@ class Engine:
                 continue
             self.current_step = step  # before the prompt: a pause there names this step
             self._before_step(step)
-            if step.is_trial:
-                self.run_trial(step)
-            else:
-                self.run_break(step)
+            self.runners[step.kind](step)
             self.current_step = None
         progress = self.progress
         if self.p.plan.day not in progress.days_completed:
