@@ -116,6 +116,11 @@ def test_a_misspelt_or_missing_field_is_refused_where_the_event_is_made() -> Non
         TrialAborted(step="d1/bout1/trial1", day=1, reason="stop")  # type: ignore[call-arg]
     with pytest.raises(dataclasses.FrozenInstanceError):
         TrialAborted(**fields).reason = "other"  # type: ignore[misc]
+    assert TrialAborted(**fields) == TrialAborted(**fields) != TrialAborted(**{
+        **fields, "attempt": 2})
+    assert TrialAborted(**fields) != SessionPaused(day=1)
+    assert repr(SessionPaused(day=1)) == "SessionPaused(day=1, step=ABSENT)"
+    assert TrialStarted.required == {"step", "day", "phase", "attempt", "stiffness"}
 
 
 def test_an_event_is_journaled_as_the_line_it_decodes_from(tmp_path: Path) -> None:
@@ -175,12 +180,12 @@ def test_every_event_class_has_the_fields_the_docs_list() -> None:
     table = text.split("| event | written when | fields |", 1)[1].split("\n\n", 1)[0]
     rows = {m.group(1): m.group(2) for m in
             re.finditer(r"^\| `([a-z_]+)` \|[^|]*\|(.*)\|$", table, flags=re.MULTILINE)}
-    started = {f.name for f in dataclasses.fields(TrialStarted)}
+    started = set(TrialStarted.field_names)
     for kind, cls in EVENT_TYPES.items():
         documented = set(re.findall(r"`([a-z_0-9]+)`", rows[str(kind)]))
         if kind == EventName.trial_completed:  # "the trial_started fields, …"
             documented |= started
-        names = {f.name for f in dataclasses.fields(cls)} - {"extra"}
+        names = set(cls.field_names)
         assert names <= documented, (kind, names - documented)
 
 
