@@ -29,6 +29,7 @@ from hilo_protocol.config.load import (
     kept_sample_count,
     load_yaml,
     numeric_leaves,
+    plain_app_config,
     register_shipped_groups,
     validate,
 )
@@ -351,3 +352,45 @@ def test_a_negative_gap_limit_is_refused() -> None:
     app.path.max_closing_gap_deg = -1.0
     with pytest.raises(UserError, match=r"path\.max_closing_gap_deg must be ≥ 0"):
         check_ranges(app)
+
+
+def omegaconf_app(cfg: DictConfig) -> AppConfig:
+    """The conversion validate() falls back on: OmegaConf's merge into the schema."""
+    app = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(AppConfig), cfg))
+    assert isinstance(app, AppConfig)
+    return app
+
+
+def test_the_plain_conversion_gives_omegaconfs_config_for_every_shipped_one() -> None:
+    for overrides in SHIPPED:
+        cfg = config_from(composed(overrides))
+        plain = plain_app_config(cfg)
+        assert plain is not None, overrides  # the fast way is the one these take
+        assert plain == omegaconf_app(cfg)
+
+
+@settings(max_examples=150, deadline=None)
+@given(which=st.integers(0, len(SHIPPED) - 1), pick=st.integers(0, 10_000),
+       value=st.one_of(st.integers(-5, 500), st.floats(-5, 500), st.booleans(), st.none(),
+                       st.sampled_from(["3", "2.5", "true", "baseline", "???", "x"]),
+                       st.lists(st.integers(0, 9), max_size=3)))
+def test_the_plain_conversion_is_omegaconfs_or_leaves_the_value_to_it(
+        which: int, pick: int, value: object) -> None:
+    """Any value at any key: the plain conversion gives what OmegaConf gives, or nothing
+    (then validate() asks OmegaConf, which coerces it or says what is wrong)."""
+    container = copy.deepcopy(composed(SHIPPED[which]))
+    keys = [*container_leaves(container), "participant.id", "protocol.sequence[0]",
+            "optimizer.name", "day", "unknown_key"]
+    key = keys[pick % len(keys)]
+    if key == "unknown_key":
+        container[key] = value
+    else:
+        set_key(container, key, value)
+    cfg = config_from(container)
+    plain = plain_app_config(cfg)
+    try:
+        expected = omegaconf_app(cfg)
+    except Exception:
+        assert plain is None
+        return
+    assert plain is None or plain == expected

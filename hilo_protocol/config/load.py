@@ -8,8 +8,11 @@ unknown key, a missing value, a number that is not finite or is out of its range
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
+import types
+import typing
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -187,7 +190,11 @@ def validate(cfg: DictConfig, available_participants: list[str] | None = None) -
     from hilo_protocol.config.study import without_study_keys
 
     cfg = without_study_keys(cfg)
-    try:
+    plain = plain_app_config(cfg)
+    if plain is not None:
+        check_ranges(plain)
+        return plain
+    try:  # OmegaConf's own conversion: its coercions, and its messages for what is wrong
         merged = OmegaConf.merge(OmegaConf.structured(AppConfig), cfg)
         app = OmegaConf.to_object(merged)
     except MissingMandatoryValue as exc:
@@ -198,6 +205,98 @@ def validate(cfg: DictConfig, available_participants: list[str] | None = None) -
     assert isinstance(app, AppConfig)
     check_ranges(app)
     return app
+
+
+class _NotPlain(Exception):
+    """A value the plain conversion leaves to OmegaConf (a coercion or an error)."""
+
+
+def plain_app_config(cfg: DictConfig) -> AppConfig | None:
+    """``cfg`` as an :class:`AppConfig` without building OmegaConf's structured tree, or
+    None if any value needs more than that (then :func:`validate` merges into the schema).
+
+    ``OmegaConf.merge(OmegaConf.structured(AppConfig), cfg)`` then ``to_object`` is
+    ~0.2 s of every start-up. Here every value must already have its field's type (an
+    int for a float is widened, an enum is given by name) and every key must be in the
+    schema; anything else — a string for a number, an unknown key, a missing value —
+    returns None, so what OmegaConf coerces or refuses, and how it says so, is unchanged.
+    ``tests/test_validation.py`` checks both ways give the same config.
+    """
+    try:
+        plain = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+        return _build(AppConfig, plain)
+    except (_NotPlain, OmegaConfBaseException):
+        return None
+
+
+@functools.cache
+def _field_types(cls: type) -> tuple[dict[str, Any], frozenset[str]]:
+    """A schema dataclass's field types and the fields without a default."""
+    hints = typing.get_type_hints(cls)
+    fields = dataclasses.fields(cls)
+    required = frozenset(f.name for f in fields if f.default is dataclasses.MISSING
+                         and f.default_factory is dataclasses.MISSING)
+    return {f.name: hints[f.name] for f in fields}, required
+
+
+def _build(cls: type, value: Any) -> Any:
+    if not isinstance(value, dict):
+        raise _NotPlain(cls)
+    types, required = _field_types(cls)
+    if any(key not in types for key in value) or any(key not in value for key in required):
+        raise _NotPlain(cls)
+    made = {}
+    for key, item in value.items():
+        if item == "???":  # MISSING, as the schema's defaults say it
+            raise _NotPlain(key)
+        made[key] = _plain_value(types[key], item)
+    return cls(**made)
+
+
+def _plain_value(kind: Any, value: Any) -> Any:
+    origin, args = typing.get_origin(kind), typing.get_args(kind)
+    if origin is types.UnionType or origin is typing.Union:
+        if value is None and type(None) in args:
+            return None
+        for arm in (a for a in args if a is not type(None)):
+            try:
+                return _plain_value(arm, value)
+            except _NotPlain:
+                continue
+        raise _NotPlain(kind)
+    if kind is Any:
+        return value
+    if origin is list:
+        if not isinstance(value, list):
+            raise _NotPlain(kind)
+        return [_plain_value(args[0], item) for item in value]
+    if origin is dict:
+        if not isinstance(value, dict) or args[1] is not Any:
+            raise _NotPlain(kind)
+        return value
+    if dataclasses.is_dataclass(kind):
+        return _build(kind, value)  # type: ignore[arg-type]
+    if isinstance(kind, type) and issubclass(kind, Enum):
+        if isinstance(value, str) and value in kind.__members__:
+            return kind[value]
+        raise _NotPlain(kind)
+    if kind is bool:
+        if type(value) is not bool:
+            raise _NotPlain(kind)
+        return value
+    if kind is int:
+        if type(value) is not int:
+            raise _NotPlain(kind)
+        return value
+    if kind is float:
+        if type(value) not in (int, float):
+            raise _NotPlain(kind)
+        return float(value)
+    if kind is str:
+        if type(value) is not str:
+            raise _NotPlain(kind)
+        return value
+    raise _NotPlain(kind)
 
 
 def _require(ok: bool, key: str, expected: str, value: object) -> None:
