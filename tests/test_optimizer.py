@@ -302,3 +302,27 @@ def test_settings_accept_lists_from_the_config() -> None:
     s = OptimizerSettings(mean0=[100, 300], lower=[0, 0], upper=[400, 400])  # type: ignore[arg-type]
     assert s.mean0 == (100.0, 300.0) and s.dimension == 2
     assert make_optimizer(s, 0).ask()[0].generation == 1
+
+
+def test_the_optimizer_config_and_the_optimizer_settings_declare_the_same_keys() -> None:
+    """A setting is one field of each, with the same default; the session copies every
+    one by name, so a new setting reaches the optimiser with no copier to edit."""
+    import dataclasses
+
+    from hilo_protocol.config.schema import AppConfig, OptimizerConfig
+    from hilo_protocol.engine.session import optimizer_settings
+    from hilo_protocol.optimizer.base import OptimizerSettings
+
+    config, settings = OptimizerConfig(), OptimizerSettings()
+    names = [f.name for f in dataclasses.fields(OptimizerConfig)]
+    assert names == [f.name for f in dataclasses.fields(OptimizerSettings)]
+    for name in names:
+        expected = getattr(config, name)
+        assert getattr(settings, name) == (tuple(expected) if isinstance(expected, list)
+                                           else expected), name
+    app = AppConfig.__new__(AppConfig)
+    app.optimizer = dataclasses.replace(config, name="surrogate", surrogate_after=5,
+                                        mean0=[100.0, 300.0])
+    copied = optimizer_settings(app)
+    assert (copied.name, copied.surrogate_after, copied.mean0) == ("surrogate", 5,
+                                                                  (100.0, 300.0))

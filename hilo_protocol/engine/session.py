@@ -106,13 +106,10 @@ class Prepared:
 
 
 def optimizer_settings(app: AppConfig) -> OptimizerSettings:
-    """The optimiser's settings from the config."""
-    o = app.optimizer
-    return OptimizerSettings(name=o.name, preset=o.preset, popsize=o.popsize, sigma0=o.sigma0,
-                             mean0=tuple(o.mean0), lower=tuple(o.lower), upper=tuple(o.upper),
-                             c_mean=o.c_mean, reevaluations=o.reevaluations,
-                             startup_trials=o.startup_trials,
-                             surrogate_after=o.surrogate_after)
+    """The optimiser's settings from the config: every ``optimizer.*`` key, by name (the
+    two dataclasses declare the same fields, ``tests/test_optimizer.py`` checks)."""
+    return OptimizerSettings(**{f.name: getattr(app.optimizer, f.name)
+                                for f in dataclasses.fields(OptimizerSettings)})
 
 
 def session_day(app: AppConfig) -> int:
