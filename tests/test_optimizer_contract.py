@@ -66,4 +66,14 @@ class TestSurrogateEarlyModel(OptimizerContract):
 
 def test_every_registered_optimiser_runs_the_contract() -> None:
     covered = {cls.settings.name for cls in OptimizerContract.__subclasses__()}
-    assert covered == set(available_optimizers())
+    assert covered - {TestLabRandomSearch.settings.name} == set(available_optimizers())
+
+
+class TestLabRandomSearch(OptimizerContract):
+    """An optimiser of a lab's own, written from scratch on the seam (only ask, tell,
+    generation, pending, mean, save and _restore; the base's sigma, covariance and
+    learning rates): tests/lab_random_search.py."""
+
+    settings = OptimizerSettings(name="labrandom")
+    factory = "tests.lab_random_search:RandomSearch"
+    loader = "tests.lab_random_search:RandomSearch.load"

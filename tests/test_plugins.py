@@ -42,6 +42,7 @@ class NotAnOptimizer:
 ENTRY_POINTS = """
 [hilo_protocol.optimizers]
 labcma = lab_plugins:LabCMA
+labrandom = lab_random_search:RandomSearch
 missing = lab_plugins:Nowhere
 imposter = lab_plugins:NotAnOptimizer
 
@@ -56,6 +57,9 @@ def plugin_path(tmp_path: Path) -> str:
     info = site / "lab_plugins-1.0.dist-info"
     info.mkdir(parents=True)
     (site / "lab_plugins.py").write_text(PLUGIN)
+    # an optimiser written from scratch on the seam, as a lab's package would ship it
+    (site / "lab_random_search.py").write_text(
+        (Path(__file__).parent / "lab_random_search.py").read_text())
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: lab-plugins\nVersion: 1.0\n")
     (info / "entry_points.txt").write_text(textwrap.dedent(ENTRY_POINTS))
     return str(site)
@@ -87,7 +91,8 @@ def test_a_lab_optimiser_and_driver_run_the_study_the_built_in_ones_run(
 @pytest.mark.parametrize("name, cause", [
     ("missing", "could not be loaded"),
     ("imposter", "is not a subclass of hilo_protocol.optimizer.Optimizer"),
-    ("nobody", "must be one of cmaes, cmaes_noise, imposter, labcma, missing, surrogate, tpe"),
+    ("nobody", "must be one of cmaes, cmaes_noise, imposter, labcma, labrandom, missing, "
+               "surrogate, tpe"),
 ])
 def test_a_bad_optimiser_entry_point_is_one_line_before_anything_is_written(
         cli: CLI, plugin_path: str, name: str, cause: str) -> None:
@@ -96,3 +101,28 @@ def test_a_bad_optimiser_entry_point_is_one_line_before_anything_is_written(
     assert "optimizer.name" in run.stderr and cause in run.stderr
     assert "Traceback" not in run.stderr and run.stderr.strip().count("\n") == 0, run.stderr
     assert not cli.data.exists()
+
+
+def test_an_optimiser_of_the_labs_own_runs_a_two_day_study_from_its_module_and_yaml(
+        cli: CLI, plugin_path: str) -> None:
+    """Only its module (tests/lab_random_search.py, published by an entry point) and a
+    YAML file in the lab's config folder: both days run, day 2 continues the optimiser
+    from its snapshot, and the journal has the base's σ and covariance for it."""
+    import json
+
+    lab = cli.cwd / "mylab" / "optimizer"
+    lab.mkdir(parents=True)
+    (lab / "random.yaml").write_text("name: labrandom\npopsize: 5\n")
+    run = cli.run("--config-dir", "mylab", "+participant=S1", "protocol=quick", "day=all",
+                  "record=false", "optimizer=random", PYTHONPATH=plugin_path)
+    assert run.returncode == 0, run.stderr[-2000:]
+    folder = cli.participant("S1", "quick")
+    rows = [r for r in _trials(cli.data) if r["phase"] == "optimisation"]
+    generations = sorted({int(r["generation"]) for r in rows})
+    assert len(rows) == 5 * len(generations) and len({r["day"] for r in rows}) == 2
+    state = (folder / "optimizer.state").read_bytes()
+    assert re.search(rb"\nHILO-OPTIMIZER \d+ labrandom\n", state)
+    told = [json.loads(line) for line in (folder / "journal.jsonl").read_text().splitlines()]
+    told = [e for e in told if e["event"] == "generation_told"]
+    assert [e["generation"] for e in told] == generations
+    assert told[-1]["covariance"] == [[400.0 ** 2 / 12, 0.0], [0.0, 400.0 ** 2 / 12]]

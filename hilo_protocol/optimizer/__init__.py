@@ -13,6 +13,7 @@ from hilo_protocol.optimizer.base import (
     available_optimizers,
     make_optimizer,
     optimizer_class,
+    pack_snapshot,
 )
 
 __all__ = [
@@ -23,4 +24,5 @@ __all__ = [
     "available_optimizers",
     "make_optimizer",
     "optimizer_class",
+    "pack_snapshot",
 ]

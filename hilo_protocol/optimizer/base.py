@@ -165,6 +165,25 @@ class Optimizer(ABC):
 
     #: Registry name written into snapshots.
     name: ClassVar[str]
+    _settings: OptimizerSettings
+    _seed: int
+
+    def __init__(self, settings: OptimizerSettings, seed: int) -> None:
+        """Keep the settings and the seed (:func:`make_optimizer` calls
+        ``cls(settings, seed)``); an optimiser's own ``__init__`` calls this first, or
+        sets ``_settings`` and ``_seed`` itself."""
+        self._settings = settings
+        self._seed = int(seed)
+
+    @property
+    def settings(self) -> OptimizerSettings:
+        """The settings this optimiser was built with."""
+        return self._settings
+
+    @property
+    def seed(self) -> int:
+        """The seed of the optimiser's private random draws."""
+        return self._seed
 
     @abstractmethod
     def ask(self) -> list[Candidate]:
@@ -202,19 +221,27 @@ class Optimizer(ABC):
         """A few numbers worth showing the operator (journaled with each told generation)."""
         return {}
 
+    # The three below are journaled with each told generation and shown on the console.
+    # They describe a sampling distribution (CMA-ES's); an optimiser without one keeps
+    # the defaults and need not invent them.
     @property
-    @abstractmethod
-    def sigma(self) -> float:
-        """Overall step size σ."""
-
-    @property
-    @abstractmethod
     def covariance(self) -> np.ndarray:
-        """Covariance σ²C (n×n) of the sampling distribution."""
+        """Covariance σ²C (n×n) of the sampling distribution. By default (no such
+        distribution) the variance of a uniform draw within the bounds, ``(upper −
+        lower)² / 12`` on the diagonal."""
+        width = np.asarray(self.settings.upper, float) - np.asarray(self.settings.lower, float)
+        return np.diag(width ** 2 / 12.0)
 
-    @abstractmethod
+    @property
+    def sigma(self) -> float:
+        """Overall step size σ. By default ``sqrt(mean(diag(covariance)))``: one spread,
+        in the stiffness' units."""
+        return float(np.sqrt(np.mean(np.diag(self.covariance))))
+
     def learning_rates(self) -> dict[str, float | list[float]]:
-        """Effective strategy parameters: weights, mueff, c1, cmu, cc, cs, damps, c_mean."""
+        """Effective strategy parameters (CMA-ES: weights, mueff, c1, cmu, cc, cs, damps,
+        c_mean); by default none."""
+        return {}
 
     @abstractmethod
     def save(self) -> bytes:
@@ -224,10 +251,14 @@ class Optimizer(ABC):
     def load(cls, data: bytes) -> Optimizer:
         """Restore an optimiser from :meth:`save` bytes.
 
-        Called on the base class it picks the optimiser named in the snapshot's header.
+        Called on the base class it picks the optimiser named in the snapshot's header;
+        called on an optimiser's class it restores that optimiser's snapshots, whether or
+        not the registry knows it.
         Raises :class:`ValueError` for bytes that are not a readable snapshot.
         """
         name, payload = unpack_snapshot(data)
+        if name == getattr(cls, "name", None):  # its own: registered or not (a lab's own)
+            return cls._restore(payload)
         target = optimizer_class(name)
         if not issubclass(target, cls):
             raise ValueError(f"the snapshot holds a {name!r} optimiser, not a {cls.__name__}")

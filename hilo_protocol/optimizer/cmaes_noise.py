@@ -211,16 +211,6 @@ class NoiseHandlingCMAESOptimizer(Optimizer):
 
     # -- state --------------------------------------------------------------------
     @property
-    def settings(self) -> OptimizerSettings:
-        """The settings this optimiser was built with."""
-        return self._settings
-
-    @property
-    def seed(self) -> int:
-        """The seed of the optimiser's private random generator."""
-        return self._seed
-
-    @property
     def generation(self) -> int:
         """Number of generations told so far."""
         return self._cma.generation

@@ -91,9 +91,9 @@ class SurrogateCMAESOptimizer(Optimizer):
 
     # -- state ----------------------------------------------------------------------
     @property
-    def settings(self) -> OptimizerSettings:
-        """The settings this optimiser was built with."""
-        return self._settings
+    def seed(self) -> int:
+        """The seed of the CMA-ES draws (the model has none)."""
+        return self._cma.seed
 
     @property
     def generation(self) -> int:

@@ -192,11 +192,6 @@ class TPEOptimizer(Optimizer):
 
     # -- state --------------------------------------------------------------------
     @property
-    def settings(self) -> OptimizerSettings:
-        """The settings this optimiser was built with."""
-        return self._settings
-
-    @property
     def seed(self) -> int:
         """The optimiser's seed (Optuna's samplers get :func:`optuna_seed` of it)."""
         return self._seed
