@@ -249,10 +249,13 @@ class Recorder:
             self._sync()
 
     def on_samples(self, step: Step, block: SampleBlock) -> None:
-        """Buffer ``block`` and write every whole chunk (≤ ``message_span_s``) of it."""
+        """Buffer ``block`` and write every whole chunk (≤ ``message_span_s``) of it.
+
+        Only a write is a critical section (signals deferred until it is whole): most
+        blocks are only buffered, and a critical section costs ~10 µs a block."""
         if len(block) == 0:
             return
-        with self._lock, critical_section():
+        with self._lock:
             if self._closed or self.failure is not None:
                 return
             try:
@@ -263,7 +266,8 @@ class Recorder:
     def _record_samples(self, step: Step, block: SampleBlock) -> None:
         a = self._attempt
         if a is None or a.step != step.id:  # samples without trial_started
-            self._end_attempt()
+            with critical_section():
+                self._end_attempt()
             start = self._now()
             a = self._attempt = _Attempt(step.id, 0, start, end_ns=start)
         a.buffer.append(block)
@@ -273,12 +277,22 @@ class Recorder:
             a.per_chunk = self._samples_in(a.buffer, self.max_chunk_s)
             if not a.per_message:
                 return  # one sample so far: its period is not known yet
-        while a.buffered >= a.per_chunk:
-            self._write_samples(a, a.per_chunk)
-        if (a.buffered >= a.per_message
-                and self._monotonic() - self._chunk_written >= self.pace_s):
-            while a.buffered >= a.per_message:  # at the device's pace: a second a chunk
-                self._write_samples(a, a.per_message)
+        if a.buffered < a.per_message:
+            return  # no whole chunk yet (per_chunk ≥ per_message)
+        if a.buffered < a.per_chunk:
+            if self._monotonic() - self._chunk_written < self.pace_s:
+                return  # faster than the device's pace: keep buffering
+            with critical_section():
+                while a.buffered >= a.per_message:  # at the device's pace: a second a chunk
+                    self._write_samples(a, a.per_message)
+            return
+        with critical_section():
+            while a.buffered >= a.per_chunk:
+                self._write_samples(a, a.per_chunk)
+            if (a.buffered >= a.per_message
+                    and self._monotonic() - self._chunk_written >= self.pace_s):
+                while a.buffered >= a.per_message:
+                    self._write_samples(a, a.per_message)
 
     def close(self) -> None:
         """Write the buffered samples, the summary and the index; close the file.
@@ -353,6 +367,9 @@ class Recorder:
         a = self._attempt
         if a is None:
             return
+        # counted again: a stop may have landed between a block's append and its count
+        # (buffering is not a critical section, only writes are)
+        a.buffered = sum(len(b) for b in a.buffer)
         if a.buffered:
             self._write_samples(a, a.buffered)
         self._cursor = max(self._cursor, a.end_ns)
