@@ -394,3 +394,14 @@ def test_the_plain_conversion_is_omegaconfs_or_leaves_the_value_to_it(
         assert plain is None
         return
     assert plain is None or plain == expected
+
+
+def test_the_plain_config_is_the_config_copy_read_back() -> None:
+    """The recorder's /config message takes plain_config(app) instead of parsing the
+    config copy's YAML again: the same object."""
+    from hilo_protocol.config.load import config_yaml, plain_config
+    from hilo_protocol.recording.writer import _yaml_to_object
+
+    for overrides in SHIPPED:
+        app = validated(overrides)
+        assert plain_config(app) == _yaml_to_object(config_yaml(app)), overrides

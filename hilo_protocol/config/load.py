@@ -163,6 +163,14 @@ def config_yaml(app: Any) -> str:
                      sort_keys=False, Dumper=get_omega_conf_dumper())
 
 
+def plain_config(app: AppConfig) -> dict[str, Any]:
+    """The validated config as plain JSON-able containers: what :func:`config_yaml`
+    writes, as ``OmegaConf.to_container`` would read it back (enums by name)."""
+    plain = _plain(app)
+    assert isinstance(plain, dict)
+    return plain
+
+
 def _plain(value: Any) -> Any:
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 from hilo_protocol import __version__
 from hilo_protocol.clock import Clock, SimulatedClock, WallClock
 from hilo_protocol.config.build import build_controller, build_cost_weights, build_reference_path
-from hilo_protocol.config.load import config_yaml
+from hilo_protocol.config.load import config_yaml, plain_config
 from hilo_protocol.config.path_file import PathFile, journaled_path_file, pin_path_file
 from hilo_protocol.config.schema import AppConfig
 from hilo_protocol.day_plan import DayPlan, compile_day
@@ -409,7 +409,7 @@ class Session:
         if not app.record:  # rehearsals of many virtual participants: no MCAP file
             return self._run(journal, observers, operator, session_number)
         recorder = Recorder(recording_path(prep.folder.recordings, prep.plan.day, session_number),
-                            config_yaml=config_yaml(app),
+                            config_yaml=config_yaml(app), config=plain_config(app),
                             plan=prep.plan, participant=app.participant.id,
                             study=app.protocol.name, day=prep.plan.day, history=journal.events,
                             pace_s=pace_from_env())

@@ -131,7 +131,8 @@ class Recorder:
     """Records a session's events and samples to one MCAP file (an engine observer)."""
 
     def __init__(self, path: Path, *, config_yaml: str, plan: DayPlan, participant: str,
-                 study: str, day: int, history: Iterable[dict[str, Any]] = (),
+                 study: str, day: int, config: dict[str, Any] | None = None,
+                 history: Iterable[dict[str, Any]] = (),
                  compression: str = "lz4", message_span_s: float = 1.0,
                  pace_s: float = DEFAULT_PACE_S, max_chunk_s: float = 60.0,
                  fsync: bool = True,
@@ -140,7 +141,10 @@ class Recorder:
         """Open a new file at ``path`` (or a free sibling name) and write the session's
         config and plan.
 
-        ``history`` is the journal so far: it lets ``/optimizer`` name the population of a
+        ``config`` is the config as plain containers (``config.load.plain_config``), the
+        ``/config`` message's ``config`` beside ``config_yaml``'s text; without it the
+        text is parsed (~0.1 s). ``history`` is the journal so far: it lets
+        ``/optimizer`` name the population of a
         generation asked in an earlier session. ``compression`` and the chunking of
         ``/joint_samples`` (``message_span_s``, ``pace_s``, ``max_chunk_s``: see the module's
         docstring; ``pace_s=0`` writes a chunk per ``message_span_s`` at any speed) are
@@ -173,7 +177,7 @@ class Recorder:
             # lives as long as the recorder; every message is flushed to the OS (Writer.flush)
             self._fh = open(self.path, "xb", buffering=_BUFFER_BYTES)  # noqa: SIM115
         try:
-            self._start(participant, study, day, config_yaml, plan, compression)
+            self._start(participant, study, day, config_yaml, plan, compression, config)
         except OSError as exc:
             error = self._failed(exc)
             self._closed = True
@@ -182,7 +186,7 @@ class Recorder:
             raise error from exc
 
     def _start(self, participant: str, study: str, day: int, config_yaml: str,
-               plan: DayPlan, compression: str) -> None:
+               plan: DayPlan, compression: str, config: dict[str, Any] | None) -> None:
         """The file's header, the session's config and plan (the first messages)."""
         if self._fsync:
             fsync_dir(self.path.parent)  # the new file survives a power cut
@@ -197,7 +201,8 @@ class Recorder:
         self._write(Topic.CONFIG, self.started_ns, {
             "participant": participant, "study": study, "day": int(day),
             "started_ns": self.started_ns, "yaml": config_yaml,
-            "config": _yaml_to_object(config_yaml), "format_version": FORMAT_VERSION,
+            "config": _yaml_to_object(config_yaml) if config is None else config,
+            "format_version": FORMAT_VERSION,
             "sample_encoding": "cdr"})
         self._write(Topic.PLAN, self.started_ns, _plan_message(plan))
         self._sync()
