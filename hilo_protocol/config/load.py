@@ -224,7 +224,7 @@ def plain_app_config(cfg: DictConfig) -> AppConfig | None:
     None if any value needs more than that (then :func:`validate` merges into the schema).
 
     ``OmegaConf.merge(OmegaConf.structured(AppConfig), cfg)`` then ``to_object`` is
-    ~0.2 s of every start-up. Here every value must already have its field's type (an
+    ~0.1 s of every start-up; this, ~7 ms. Here every value must already have its field's type (an
     int for a float is widened, an enum is given by name) and every key must be in the
     schema; anything else — a string for a number, an unknown key, a missing value —
     returns None, so what OmegaConf coerces or refuses, and how it says so, is unchanged.
@@ -250,14 +250,14 @@ def _field_types(cls: type) -> tuple[dict[str, Any], frozenset[str]]:
 def _build(cls: type, value: Any) -> Any:
     if not isinstance(value, dict):
         raise _NotPlain(cls)
-    types, required = _field_types(cls)
-    if any(key not in types for key in value) or any(key not in value for key in required):
+    hints, required = _field_types(cls)
+    if any(key not in hints for key in value) or any(key not in value for key in required):
         raise _NotPlain(cls)
     made = {}
     for key, item in value.items():
         if item == "???":  # MISSING, as the schema's defaults say it
             raise _NotPlain(key)
-        made[key] = _plain_value(types[key], item)
+        made[key] = _plain_value(hints[key], item)
     return cls(**made)
 
 

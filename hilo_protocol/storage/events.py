@@ -75,7 +75,6 @@ class EventName(StrEnum):
     observer_failed = "observer_failed"
 
 
-
 class Absent(Enum):
     """The type of :data:`ABSENT`: a field the journal line does not carry."""
 
