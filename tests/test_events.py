@@ -112,15 +112,17 @@ def test_a_misspelt_or_missing_field_is_refused_where_the_event_is_made() -> Non
     assert TrialAborted(**fields).fields() == fields  # ABSENT fields are left out
     with pytest.raises(TypeError, match="resaon"):
         TrialAborted(step="d1/bout1/trial1", day=1, attempt=1, resaon="stop")  # type: ignore[call-arg]
-    with pytest.raises(TypeError, match="attempt"):
-        TrialAborted(step="d1/bout1/trial1", day=1, reason="stop")  # type: ignore[call-arg]
+    with pytest.raises(TypeError, match="'step'"):
+        TrialAborted(day=1, attempt=1, reason="stop")  # type: ignore[call-arg]
     with pytest.raises(dataclasses.FrozenInstanceError):
         TrialAborted(**fields).reason = "other"  # type: ignore[misc]
     assert TrialAborted(**fields) == TrialAborted(**fields) != TrialAborted(**{
         **fields, "attempt": 2})
     assert TrialAborted(**fields) != SessionPaused(day=1)
     assert repr(SessionPaused(day=1)) == "SessionPaused(day=1, step=ABSENT)"
-    assert TrialStarted.required == {"step", "day", "phase", "attempt", "stiffness"}
+    assert TrialStarted.required == {"step", "day"}  # what the package reads of every line
+    assert TrialAborted(step="d1/bout1/trial1", day=1).fields() == {
+        "step": "d1/bout1/trial1", "day": 1}
 
 
 def test_an_event_is_journaled_as_the_line_it_decodes_from(tmp_path: Path) -> None:
@@ -146,8 +148,8 @@ def test_an_event_is_journaled_as_the_line_it_decodes_from(tmp_path: Path) -> No
 def test_decode_names_what_is_wrong_and_keeps_what_a_newer_release_added() -> None:
     with pytest.raises(JournalEventError, match="unknown event 'trial_complete'"):
         decode({"seq": 1, "event": "trial_complete", "step": "d1/bout1/trial1"})
-    with pytest.raises(JournalEventError, match="session_ended without status"):
-        decode({"seq": 1, "event": "session_ended", "day": 1})
+    with pytest.raises(JournalEventError, match="session_ended without day"):
+        decode({"seq": 1, "event": "session_ended", "status": "day_completed"})
     newer = {"seq": 3, "event": "session_ended", "time": "t", "day": 2, "status": "x",
              "weather": "rain"}
     event = decode(newer)
@@ -197,13 +199,13 @@ def test_a_journal_line_this_release_cannot_read_is_refused_naming_the_line(
     folder = tmp_path / "quick" / "S1"
     folder.mkdir(parents=True)
     lines = OLD_JOURNAL.read_bytes().splitlines(keepends=True)
-    damaged = read_journal(OLD_JOURNAL).events[2]  # a trial_started: drop its attempt
+    damaged = read_journal(OLD_JOURNAL).events[2]  # a trial_started: drop its step
     assert damaged["event"] == EventName.trial_started
-    del damaged["attempt"]
+    del damaged["step"]
     lines[2] = encode_event(damaged)  # a valid checksum: only the event is wrong
     (folder / "journal.jsonl").write_bytes(b"".join(lines))
     before = (folder / "journal.jsonl").read_bytes()
-    with pytest.raises(JournalCorrupt, match=r"line 3: trial_started without attempt"):
+    with pytest.raises(JournalCorrupt, match=r"line 3: trial_started without step"):
         prepare(app_for(tmp_path, "day=1", "record=false"))
     assert (folder / "journal.jsonl").read_bytes() == before
 
@@ -221,3 +223,14 @@ def test_a_journal_of_release_0_1_0_resumes_as_an_uninterrupted_run(tmp_path: Pa
     events = read_journal(folder / "journal.jsonl").events
     resumed = [e for e in events if e["event"] == EventName.trial_aborted]
     assert [e["step"] for e in resumed] == ["d1/bout2/trial2"]
+
+
+def test_a_line_with_only_the_fields_the_package_reads_still_decodes() -> None:
+    """Earlier versions wrote fewer fields (no ``path_file``, no ``recommended``, ...):
+    every optional field of every line of the 0.1.0 fixture may be missing, and the
+    line still decodes, the missing fields ABSENT."""
+    for record in read_journal(OLD_JOURNAL).events:
+        cls = EVENT_TYPES[EventName(record["event"])]
+        bare = {k: v for k, v in record.items() if k in ENVELOPE or k in cls.required}
+        event = decode(bare)
+        assert event.fields() == {k: v for k, v in bare.items() if k not in ENVELOPE}

@@ -15,8 +15,10 @@ read from disk back into its dataclass and :meth:`JournalEvent.fields` gives the
 fields again: ``decode(record).fields()`` is the record without its envelope (``seq``,
 ``event``, ``time``, ``crc``), for journals of this release and of 0.1.0 alike.
 A field that only some lines of an event carry (the optimisation fields of a trial, the
-``step`` of a pause) is :data:`ABSENT` when a line has none: absent from the line, which
-is not the same as ``null``.
+``step`` of a pause), or that journals of earlier versions may lack, is :data:`ABSENT`
+when a line has none: absent from the line, which is not the same as ``null``. Only the
+fields the package reads unconditionally (a trial's ``step`` and ``cost``, a generation's
+``candidates``, ...) are required of a line read back.
 """
 
 from __future__ import annotations
@@ -196,15 +198,19 @@ class SessionStarted(JournalEvent):
 
     kind = EventName.session_started
     day: int
-    resumed: bool
-    pid: int
-    host: str
-    version: str
-    config_file: str  # the config copy, relative to the participant's folder
-    settings: dict[str, Any]  # every config value that changes the optimisation, flat
-    stale_lock: dict[str, Any] | None  # the dead holder of the lock taken over
-    message: str
-    path_file: dict[str, Any] | None  # a CSV reference path; null for a Fourier path
+    resumed: bool | Absent = ABSENT
+    pid: int | Absent = ABSENT
+    host: str | Absent = ABSENT
+    version: str | Absent = ABSENT
+    #: The config copy, relative to the participant's folder.
+    config_file: str | Absent = ABSENT
+    #: Every config value that changes the optimisation, flat.
+    settings: dict[str, Any] | Absent = ABSENT
+    #: The dead holder of the lock taken over.
+    stale_lock: dict[str, Any] | Absent | None = ABSENT
+    message: str | Absent = ABSENT
+    #: A CSV reference path; null for a Fourier path (absent: journals before pinning).
+    path_file: dict[str, Any] | Absent | None = ABSENT
 
 
 class RealtimeRefused(JournalEvent):
@@ -212,9 +218,9 @@ class RealtimeRefused(JournalEvent):
 
     kind = EventName.realtime_refused
     reason: str
-    asked: str  # e.g. "SCHED_FIFO 80"
-    memory_locked: bool | None
-    pid: int | None  # the loop's process
+    asked: str | Absent = ABSENT  # e.g. "SCHED_FIFO 80"
+    memory_locked: bool | Absent | None = ABSENT
+    pid: int | Absent | None = ABSENT  # the loop's process
 
 
 class LslClockMapped(JournalEvent):
@@ -224,9 +230,9 @@ class LslClockMapped(JournalEvent):
     day: int
     lsl_clock: float
     wall_time: float
-    uncertainty_s: float
-    streams: list[dict[str, Any]]
-    liblsl: Any
+    uncertainty_s: float | Absent = ABSENT
+    streams: list[dict[str, Any]] | Absent = ABSENT
+    liblsl: Any = ABSENT
 
 
 class ConfigChangeAccepted(JournalEvent):
@@ -249,8 +255,8 @@ class DayPlanned(JournalEvent):
     kind = EventName.day_planned
     day: int
     steps: list[str]
-    validation_order: list[list[str]]
-    duration_s: float
+    validation_order: list[list[str]] | Absent = ABSENT
+    duration_s: float | Absent = ABSENT
 
 
 class GenerationAsked(JournalEvent):
@@ -268,9 +274,9 @@ class TrialStarted(JournalEvent):
     kind = EventName.trial_started
     step: str
     day: int
-    phase: str
-    attempt: int
-    stiffness: list[list[float]]  # both legs, Nm/rad
+    phase: str | Absent = ABSENT
+    attempt: int | Absent = ABSENT
+    stiffness: list[list[float]] | Absent = ABSENT  # both legs, Nm/rad
     generation: int | Absent = ABSENT
     bout: int | Absent = ABSENT
     candidate: int | Absent = ABSENT
@@ -286,16 +292,16 @@ class TrialCompleted(JournalEvent):
     step: str
     day: int
     phase: str
-    attempt: int
-    status: str
+    attempt: int | Absent = ABSENT
+    status: str | Absent = ABSENT
     trained_stiffness: list[float]  # [hip, knee], Nm/rad
-    stiffness: list[list[float]]
-    damping: list[list[float]]
+    stiffness: list[list[float]] | Absent = ABSENT
+    damping: list[list[float]] | Absent = ABSENT
     cost: dict[str, float]  # total, effort, tracking, stiffness
-    n_samples: int
-    discard_s: float
-    diagnostics: dict[str, Any]
-    device_state: Any
+    n_samples: int | Absent = ABSENT
+    discard_s: float | Absent = ABSENT
+    diagnostics: dict[str, Any] | Absent = ABSENT
+    device_state: Any = ABSENT
     generation: int | Absent = ABSENT
     bout: int | Absent = ABSENT
     candidate: int | Absent = ABSENT
@@ -311,8 +317,8 @@ class TrialAborted(JournalEvent):
     kind = EventName.trial_aborted
     step: str
     day: int
-    attempt: int
-    reason: str
+    attempt: int | Absent = ABSENT
+    reason: str | Absent = ABSENT
     n_samples: int | Absent = ABSENT
     diagnostics: dict[str, Any] | Absent = ABSENT
 
@@ -324,14 +330,14 @@ class TrialRejected(JournalEvent):
     step: str
     day: int
     attempt: int
-    reason: str
+    reason: str | Absent = ABSENT
 
 
 class SessionPaused(JournalEvent):
     """The operator paused (device in safe state); ``step``: the step it holds before."""
 
     kind = EventName.session_paused
-    day: int
+    day: int | Absent = ABSENT
     step: str | Absent = ABSENT
 
 
@@ -339,7 +345,7 @@ class SessionResumed(JournalEvent):
     """The operator resumed after a pause."""
 
     kind = EventName.session_resumed
-    day: int
+    day: int | Absent = ABSENT
     step: str | Absent = ABSENT
 
 
@@ -363,7 +369,7 @@ class BreakStarted(JournalEvent):
     kind = EventName.break_started
     step: str
     day: int
-    duration_s: float
+    duration_s: float | Absent = ABSENT
     started_at: float  # epoch seconds
 
 
@@ -373,8 +379,8 @@ class BreakInterrupted(JournalEvent):
     kind = EventName.break_interrupted
     step: str
     day: int
-    reason: str
-    at: str  # local time, ISO 8601
+    reason: str | Absent = ABSENT
+    at: str | Absent = ABSENT  # local time, ISO 8601
 
 
 class BreakCompleted(JournalEvent):
@@ -383,10 +389,10 @@ class BreakCompleted(JournalEvent):
     kind = EventName.break_completed
     step: str
     day: int
-    duration_s: float
-    rested_s: float
-    skipped: bool
-    device_state: Any
+    duration_s: float | Absent = ABSENT
+    rested_s: float | Absent = ABSENT
+    skipped: bool | Absent = ABSENT
+    device_state: Any = ABSENT
 
 
 class DayCompleted(JournalEvent):
@@ -394,9 +400,9 @@ class DayCompleted(JournalEvent):
 
     kind = EventName.day_completed
     day: int
-    best: dict[str, Any] | None  # {step, stiffness, cost}
-    last_mean: list[float] | None
-    device_state: Any
+    best: dict[str, Any] | Absent | None = ABSENT  # {step, stiffness, cost}
+    last_mean: list[float] | Absent | None = ABSENT
+    device_state: Any = ABSENT
 
 
 class SessionInterrupted(JournalEvent):
@@ -404,7 +410,7 @@ class SessionInterrupted(JournalEvent):
 
     kind = EventName.session_interrupted
     day: int
-    reason: str
+    reason: str | Absent = ABSENT
     traceback_file: str | Absent | None = ABSENT  # after an internal error
 
 
@@ -413,17 +419,17 @@ class SessionEnded(JournalEvent):
 
     kind = EventName.session_ended
     day: int
-    status: str
+    status: str | Absent = ABSENT
 
 
 class ObserverFailed(JournalEvent):
     """An observer raised and was detached (the recorder: the session stopped)."""
 
     kind = EventName.observer_failed
-    day: int
+    day: int | Absent = ABSENT
     observer: str
-    hook: str  # on_event or on_samples
-    error: str  # the exception's type
-    message: str
-    critical: bool
+    hook: str | Absent = ABSENT  # on_event or on_samples
+    error: str | Absent = ABSENT  # the exception's type
+    message: str | Absent = ABSENT
+    critical: bool | Absent = ABSENT
     step: str | Absent = ABSENT  # on_samples: the trial whose samples it was given
