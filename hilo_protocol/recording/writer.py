@@ -284,19 +284,14 @@ class Recorder:
                 return  # one sample so far: its period is not known yet
         if a.buffered < a.per_message:
             return  # no whole chunk yet (per_chunk ≥ per_message)
-        if a.buffered < a.per_chunk:
-            if self._monotonic() - self._chunk_written < self.pace_s:
-                return  # faster than the device's pace: keep buffering
-            with critical_section():
-                while a.buffered >= a.per_message:  # at the device's pace: a second a chunk
-                    self._write_samples(a, a.per_message)
-            return
+        if a.buffered < a.per_chunk and self._monotonic() - self._chunk_written < self.pace_s:
+            return  # faster than the device's pace, under max_chunk_s: keep buffering
         with critical_section():
             while a.buffered >= a.per_chunk:
                 self._write_samples(a, a.per_chunk)
             if (a.buffered >= a.per_message
                     and self._monotonic() - self._chunk_written >= self.pace_s):
-                while a.buffered >= a.per_message:
+                while a.buffered >= a.per_message:  # at the device's pace: a second a chunk
                     self._write_samples(a, a.per_message)
 
     def close(self) -> None:
